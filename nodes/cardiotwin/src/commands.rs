@@ -1,0 +1,184 @@
+//! `bench`, `cell` and `delineate`: library calls with the command line's inputs and outputs.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use cardiotwin_clinical::Sex;
+use cardiotwin_solver::{CellSpec, Scenario};
+
+#[derive(Debug, clap::Subcommand)]
+pub enum BenchCommand {
+    /// Publisher and subscriber in separate processes: VmFrames of 1.2 million f32 and small
+    /// messages over iceoryx2 and Zenoh (loopback TCP), against this machine's memcpy.
+    Bus(crate::bench_bus::BusBenchArgs),
+    /// The Niederer et al. 2011 N-version benchmark: activation times at P1..P9.
+    Niederer(NiedererArgs),
+    /// Hidden: the subscriber side of `bench bus`.
+    #[command(hide = true)]
+    BusPeer(crate::bench_bus::BusPeerArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct NiedererArgs {
+    /// Voxel spacing, mm (the benchmark uses 0.5, 0.2 and 0.1).
+    #[arg(long, default_value_t = 0.5)]
+    pub dx: f64,
+    /// Time step, ms (0.05, 0.01, 0.005).
+    #[arg(long, default_value_t = 0.05)]
+    pub dt: f64,
+    /// Worker threads (0: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CellArgs {
+    /// ms, tt06-endo, tt06-mid, tt06-epi, torord-endo, torord-mid or torord-epi.
+    #[arg(long)]
+    pub model: String,
+    /// healthy, ischemia, border or infarct.
+    #[arg(long, default_value = "healthy")]
+    pub scenario: String,
+    /// Basic cycle length, ms.
+    #[arg(long, default_value_t = 1000.0)]
+    pub bcl: f64,
+    /// Beats to pace; biomarkers are from the last.
+    #[arg(long, default_value_t = 100)]
+    pub beats: u32,
+    /// Time step, ms.
+    #[arg(long, default_value_t = 0.01)]
+    pub dt: f64,
+    /// Write the last beat (t_ms, v_mv, cai_nm) to this CSV file.
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct DelineateArgs {
+    /// CSV with header t_ms,I,II,...,V6 (any subset of leads), amplitudes in mV.
+    #[arg(long)]
+    pub csv: PathBuf,
+    /// F or M: selects the V2-V3 cut-points.
+    #[arg(long)]
+    pub sex: Sex,
+    /// Age in years (men under 40 have a higher V2-V3 cut-point).
+    #[arg(long)]
+    pub age: f64,
+    /// Start of the beat on the CSV's t_ms axis (default: the last beat).
+    #[arg(long)]
+    pub beat_start_ms: Option<f64>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn bench(cmd: BenchCommand) -> anyhow::Result<i32> {
+    match cmd {
+        BenchCommand::Bus(a) => crate::bench_bus::run(&a),
+        BenchCommand::BusPeer(a) => crate::bench_bus::peer(&a),
+        BenchCommand::Niederer(a) => {
+            let r = cardiotwin_solver::run_niederer(a.dx, a.dt, a.threads)
+                .context("Niederer benchmark")?;
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "Niederer 2011 slab, dx {} mm, dt {} ms: {} cells, {} steps, {:.2} s, {:.3e} cell-steps/s",
+                    a.dx, a.dt, r.cells, r.steps, r.wall_s, r.cell_steps_per_s
+                );
+                for (p, t) in &r.points {
+                    println!("  {p}: {t:.2} ms");
+                }
+            }
+            Ok(0)
+        }
+    }
+}
+
+pub fn cell(a: &CellArgs) -> anyhow::Result<i32> {
+    let spec: CellSpec = a
+        .model
+        .parse()
+        .with_context(|| format!("--model {}", a.model))?;
+    let scenario: Scenario = a
+        .scenario
+        .parse()
+        .with_context(|| format!("--scenario {}", a.scenario))?;
+    let report = cardiotwin_solver::run_single_cell(spec, scenario, a.bcl, a.beats, a.dt)
+        .context("pacing the cell")?;
+    if let Some(path) = &a.trace {
+        let mut f = std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+        );
+        writeln!(f, "t_ms,v_mv,cai_nm")?;
+        for i in 0..report.trace.t_ms.len() {
+            writeln!(
+                f,
+                "{},{},{}",
+                report.trace.t_ms[i], report.trace.v_mv[i], report.trace.cai_nm[i]
+            )?;
+        }
+        f.flush()
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    let mut json = serde_json::to_value(&report)?;
+    if let Some(o) = json.as_object_mut() {
+        o.remove("trace");
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&json)?);
+    } else {
+        println!(
+            "{} ({}) after {} beats at {} ms:",
+            a.model, a.scenario, a.beats, a.bcl
+        );
+        if let Some(o) = json.as_object() {
+            for (k, v) in o {
+                println!("  {k}: {v}");
+            }
+        }
+    }
+    Ok(0)
+}
+
+pub fn delineate(a: &DelineateArgs) -> anyhow::Result<i32> {
+    let text =
+        std::fs::read_to_string(&a.csv).with_context(|| format!("reading {}", a.csv.display()))?;
+    let report = cardiotwin_clinical::delineate_csv(&text, a.sex, a.age, a.beat_start_ms)
+        .with_context(|| format!("{}", a.csv.display()))?;
+    if a.json {
+        println!("{}", report.to_json_pretty()?);
+    } else {
+        let d = &report.diagnosis;
+        println!(
+            "ST elevation: {} (leads {:?})",
+            d.st_elevation,
+            d.elevated_leads
+                .iter()
+                .map(|l| l.name())
+                .collect::<Vec<_>>()
+        );
+        println!(
+            "QRS prolonged: {}, max QRS {:?} ms; TpTe prolonged: {}",
+            d.qrs_prolonged, d.max_qrs_duration_ms, d.tpte_prolonged
+        );
+        for (l, r) in &report.leads {
+            println!(
+                "  {:>4}: QRS {:?}..{:?} ms, ST {:?} mV, T end {:?} ms",
+                l.name(),
+                r.qrs_onset_ms,
+                r.qrs_offset_ms,
+                r.st_mv,
+                r.t_end_ms
+            );
+        }
+    }
+    Ok(0)
+}

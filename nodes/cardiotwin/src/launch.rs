@@ -1,0 +1,155 @@
+//! `demo`, `launch` and `node`: a launch file becomes one OS process per node.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::Context;
+use cardiotwin_launcher::{LaunchFile, NodeSpec, RunOptions, Transport, run_session};
+use cardiotwin_runtime::{
+    NodeContext, NodeError, NodeOptions, NodeProgress, NodeState, ParamSpec, ShutdownFlag,
+    open_transport,
+};
+
+/// The node kinds this binary runs.
+pub const NODE_KINDS: &[&str] = &["anatomy", "electrodes", "solver", "ecg", "diagnosis"];
+
+const DEMO_TOML: &str = include_str!("../../../launch_configs/demo.toml");
+
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Print the session report as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct LaunchArgs {
+    /// The launch file (TOML): session, transport, nodes and their parameters.
+    pub file: PathBuf,
+    /// Print the session report as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct NodeArgs {
+    /// Node kind: anatomy, electrodes, solver, ecg or diagnosis.
+    pub kind: String,
+    #[command(flatten)]
+    pub opts: NodeOptions,
+}
+
+pub fn demo(args: &DemoArgs) -> anyhow::Result<i32> {
+    let path = Path::new("launch_configs/demo.toml");
+    let launch = if path.exists() {
+        LaunchFile::load(path, NODE_KINDS)?
+    } else {
+        let l = LaunchFile::from_str(DEMO_TOML, "<embedded demo.toml>")?;
+        l.check_kinds(NODE_KINDS)?;
+        l
+    };
+    supervise(&launch, args.json)
+}
+
+pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
+    let launch = LaunchFile::load(&args.file, NODE_KINDS)?;
+    supervise(&launch, args.json)
+}
+
+fn supervise(launch: &LaunchFile, json: bool) -> anyhow::Result<i32> {
+    let exe = std::env::current_exe().context("locating the cardiotwin binary")?;
+    // One session id per run: two runs of the same file never see each other's messages.
+    let session = format!("{}-{}", launch.session.name, std::process::id());
+    let command_for = |node: &NodeSpec| -> Command {
+        let mut cmd = Command::new(&exe);
+        let transport = match launch.session.transport {
+            Transport::Iceoryx2 => "iceoryx2",
+            Transport::Zenoh => "zenoh",
+        };
+        cmd.args([
+            "node",
+            &node.kind,
+            "--name",
+            &node.name,
+            "--session",
+            &session,
+            "--transport",
+            transport,
+        ]);
+        if let Some(z) = &launch.zenoh {
+            let mode = serde_json::to_value(z.mode)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_else(|| "peer".into());
+            cmd.args(["--zenoh-mode", &mode]);
+            for l in launch.zenoh_listen_for(node) {
+                cmd.args(["--zenoh-listen", l]);
+            }
+            for c in launch.zenoh_connect_for(node) {
+                cmd.args(["--zenoh-connect", c]);
+            }
+            if let Some(f) = launch.zenoh_config_path() {
+                cmd.arg("--zenoh-config").arg(f);
+            }
+        }
+        let params = serde_json::to_string(&node.params).unwrap_or_else(|_| "{}".into());
+        cmd.args(["--params-json", &params]);
+        cmd
+    };
+    let report = run_session(launch, &command_for, &RunOptions::default())?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        eprintln!("{report}");
+    }
+    Ok(report.exit_code())
+}
+
+fn specs(kind: &str) -> Option<Vec<ParamSpec>> {
+    Some(match kind {
+        "anatomy" => cardiotwin_node_anatomy::param_specs(),
+        "electrodes" => cardiotwin_node_electrodes::param_specs(),
+        "solver" => cardiotwin_node_solver::param_specs(),
+        "ecg" => cardiotwin_node_ecg::param_specs(),
+        "diagnosis" => cardiotwin_node_diagnosis::param_specs(),
+        _ => return None,
+    })
+}
+
+/// Runs one node to completion in this process.
+pub fn run_node(kind: &str, opts: &NodeOptions, shutdown: ShutdownFlag) -> anyhow::Result<()> {
+    let specs = specs(kind).with_context(|| {
+        format!(
+            "unknown node kind {kind:?}: expected one of {}",
+            NODE_KINDS.join(", ")
+        )
+    })?;
+    let name = opts.name.clone().unwrap_or_else(|| kind.to_string());
+    let transport = open_transport(opts, &name)
+        .with_context(|| format!("node {name}: joining the {} bus", opts.transport))?;
+    let mut ctx = NodeContext::new(transport, opts, kind, specs, shutdown)
+        .with_context(|| format!("node {name}: starting"))?;
+    let result: Result<(), NodeError> = match kind {
+        "anatomy" => cardiotwin_node_anatomy::run(&mut ctx),
+        "electrodes" => cardiotwin_node_electrodes::run(&mut ctx),
+        "solver" => cardiotwin_node_solver::run(&mut ctx),
+        "ecg" => cardiotwin_node_ecg::run(&mut ctx),
+        _ => cardiotwin_node_diagnosis::run(&mut ctx),
+    };
+    if let Err(e) = &result {
+        let _ = ctx.report(
+            NodeState::Failed,
+            NodeProgress {
+                message: e.to_string(),
+                ..NodeProgress::default()
+            },
+        );
+    }
+    result.with_context(|| format!("node {name}"))
+}
+
+pub fn node(args: &NodeArgs) -> anyhow::Result<i32> {
+    let shutdown = ShutdownFlag::from_signals().context("installing signal handlers")?;
+    run_node(&args.kind, &args.opts, shutdown)?;
+    Ok(0)
+}

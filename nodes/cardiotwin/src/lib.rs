@@ -1,0 +1,84 @@
+//! The `cardiotwin` command line. `main.rs` only calls [`main_with_args`]; every subcommand
+//! is a function here that tests can call.
+
+mod bench_bus;
+mod commands;
+mod launch;
+
+use clap::{Parser, Subcommand};
+
+pub use launch::{NODE_KINDS, run_node};
+
+/// cardiotwin: a cardiac digital twin that shows how a heart's anatomy changes its ECG and
+/// its diagnosis. Nodes (anatomy, electrodes, solver, ecg, diagnosis) run as separate
+/// processes over iceoryx2 (zero-copy shared memory, one host) or Zenoh (between hosts).
+#[derive(Debug, Parser)]
+#[command(name = "cardiotwin", version, about, long_about = None, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the demo pipeline (launch_configs/demo.toml, embedded if absent) on iceoryx2.
+    Demo(launch::DemoArgs),
+    /// Start every node of a launch file as its own process and supervise the session.
+    Launch(launch::LaunchArgs),
+    /// Run one node in this process (the launcher starts nodes this way).
+    Node(launch::NodeArgs),
+    /// Benchmarks that print figures (they measure; they assert nothing).
+    #[command(subcommand)]
+    Bench(commands::BenchCommand),
+    /// Pace one cell model and print its last-beat biomarkers.
+    Cell(commands::CellArgs),
+    /// Delineate a twelve-lead ECG from a CSV file and diagnose ST elevation.
+    Delineate(commands::DelineateArgs),
+}
+
+/// Parses `args` and runs the command; returns the process exit status.
+pub fn main_with_args<I, T>(args: I) -> i32
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    init_logs();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("cardiotwin: error: {e:#}");
+            1
+        }
+    }
+}
+
+fn init_logs() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")
+    });
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .try_init();
+}
+
+/// Runs a parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<i32> {
+    match cli.command {
+        Command::Demo(a) => launch::demo(&a),
+        Command::Launch(a) => launch::launch(&a),
+        Command::Node(a) => launch::node(&a),
+        Command::Bench(b) => commands::bench(b),
+        Command::Cell(a) => commands::cell(&a),
+        Command::Delineate(a) => commands::delineate(&a),
+    }
+}

@@ -1,0 +1,213 @@
+//! The diagnosis node: delineates the last beat of every electrode set's twelve leads and
+//! publishes the guideline's reading of it (ST elevation with sex- and age-specific cut-points,
+//! QRS and TpTe prolongation), with the thresholds that decided it.
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use cardiotwin_clinical::{Ecg, Lead, Sex};
+use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, Header, LeadMeasurement};
+use cardiotwin_runtime::{AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec};
+
+pub const KIND: &str = "diagnosis";
+
+pub fn param_specs() -> Vec<ParamSpec> {
+    vec![
+        ParamSpec::string(
+            "sex",
+            "",
+            AppliesAt::NextBeat,
+            "F or M; empty: from the anatomy",
+        ),
+        ParamSpec::f64(
+            "age_years",
+            f64::NAN.max(-1.0),
+            "years",
+            (Some(-1.0), Some(120.0)),
+            AppliesAt::NextBeat,
+            "age; -1: from the anatomy",
+        ),
+    ]
+}
+
+/// One set's samples, per lead name.
+type SetTraces = BTreeMap<String, Vec<f64>>;
+
+/// Reads one electrode set's beat and returns the Diagnosis message.
+pub fn diagnose_set(
+    set_id: u32,
+    traces: &SetTraces,
+    t0_ms: f64,
+    sex: Sex,
+    age_years: f64,
+    max_activation_ms: Option<f64>,
+) -> Result<Diagnosis, NodeError> {
+    let mut leads = BTreeMap::new();
+    for (name, v) in traces {
+        let lead: Lead = name.parse().map_err(|e| NodeError::Input {
+            what: format!("EcgBlock lead {name:?}"),
+            reason: format!("{e}"),
+        })?;
+        leads.insert(lead, v.clone());
+    }
+    let ecg = Ecg {
+        sample_rate_hz: 1000.0,
+        t0_ms,
+        leads,
+    };
+    let report = cardiotwin_clinical::report_for_ecg(
+        &ecg,
+        sex,
+        age_years,
+        cardiotwin_clinical::BeatSelection::Last,
+        max_activation_ms,
+    )
+    .map_err(|e| NodeError::Compute(format!("electrode set {set_id}: {e}")))?;
+    let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
+    let d = &report.diagnosis;
+    let lead_rows: Vec<LeadMeasurement> = report
+        .leads
+        .iter()
+        .map(|(l, r)| LeadMeasurement {
+            lead: l.name().to_string(),
+            qrs_onset_ms: nan(r.qrs_onset_ms),
+            qrs_offset_ms: nan(r.qrs_offset_ms),
+            qrs_duration_ms: nan(r.qrs_duration_ms),
+            t_peak_ms: nan(r.t_peak_ms),
+            t_end_ms: nan(r.t_end_ms),
+            tpte_ms: nan(r.tpte_ms),
+            qt_ms: nan(r.qt_ms),
+            st_mv: nan(r.st_mv),
+            t_amplitude_mv: nan(r.t_amplitude_mv),
+            flags: r.flags.iter().map(serde_json_name).collect(),
+        })
+        .collect();
+    let thresholds: Vec<f64> = report
+        .leads
+        .keys()
+        .map(|l| d.thresholds_mv.get(l).copied().unwrap_or(f64::NAN))
+        .collect();
+    Ok(Diagnosis {
+        header: Header {
+            sim_time_ms: t0_ms,
+            ..Header::default()
+        },
+        electrode_set_id: set_id,
+        beat: 0,
+        sex: match sex {
+            Sex::Female => "F".into(),
+            Sex::Male => "M".into(),
+        },
+        age_years,
+        guideline: format!("{:?}", d.detail.guideline),
+        leads: lead_rows,
+        st_elevation: d.st_elevation,
+        elevated_leads: d
+            .elevated_leads
+            .iter()
+            .map(|l| l.name().to_string())
+            .collect(),
+        contiguous_pairs: d
+            .contiguous_pairs
+            .iter()
+            .map(|[a, b]| format!("{}-{}", a.name(), b.name()))
+            .collect(),
+        thresholds_mv: thresholds,
+        st_depression: d.st_depression,
+        qrs_prolonged: d.qrs_prolonged,
+        max_qrs_duration_ms: nan(d.max_qrs_duration_ms),
+        tpte_prolonged: d.tpte_prolonged,
+        flags: vec![],
+    })
+}
+
+fn serde_json_name<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|j| j.as_str().map(String::from))
+        .unwrap_or_default()
+}
+
+pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
+    let mut anatomy_sub = ctx.bus.subscriber::<Anatomy>()?;
+    let mut ecg_sub = ctx.bus.subscriber::<EcgBlock>()?;
+    let mut act_sub = ctx.bus.subscriber::<ActivationMap>()?;
+    let mut out = ctx.bus.publisher::<Diagnosis>()?;
+    let Some(anatomy) = ctx.wait_latched(&mut anatomy_sub)? else {
+        return Ok(());
+    };
+    let sex_text = match ctx.params.string("sex") {
+        s if s.is_empty() => anatomy.sex.clone(),
+        s => s,
+    };
+    let sex: Sex = sex_text.parse().map_err(|_| NodeError::Input { what: "sex".into(), reason: format!("{sex_text:?}: expected F or M (set the diagnosis node's sex parameter when the anatomy has none)") })?;
+    let age = match ctx.params.f64("age_years") {
+        a if a >= 0.0 => a,
+        _ => anatomy.age_years,
+    };
+    ctx.report(
+        NodeState::Running,
+        NodeProgress {
+            message: "waiting for ECGs".into(),
+            ..NodeProgress::default()
+        },
+    )?;
+    let mut traces: BTreeMap<u32, SetTraces> = BTreeMap::new();
+    let mut t0_ms = f64::NAN;
+    let mut max_activation: Option<f64> = None;
+    while !ctx.should_stop() {
+        if let Some(a) = act_sub.recv(Duration::ZERO)? {
+            let times: Vec<f64> = a
+                .activation_ms
+                .iter()
+                .filter(|t| t.is_finite())
+                .map(|&t| f64::from(t) - a.header.sim_time_ms.min(0.0))
+                .collect();
+            max_activation = cardiotwin_clinical::max_activation_time_ms(&times);
+        }
+        let Some(block) = ecg_sub.recv(Duration::from_millis(200))? else {
+            ctx.tick(NodeProgress::default, Duration::from_secs(1))?;
+            continue;
+        };
+        if t0_ms.is_nan() {
+            t0_ms = block.t0_ms;
+        }
+        for (si, &id) in block.electrode_set_ids.iter().enumerate() {
+            let set = traces.entry(id).or_default();
+            for (li, name) in block.leads.iter().enumerate() {
+                let lead = block.lead(si, li).ok_or_else(|| NodeError::Input {
+                    what: "EcgBlock.samples".into(),
+                    reason: "shorter than sets x leads x n_samples".into(),
+                })?;
+                set.entry(name.clone())
+                    .or_default()
+                    .extend(lead.iter().map(|&v| f64::from(v)));
+            }
+        }
+        if block.final_block {
+            let mut stemi = 0;
+            for (&id, set) in &traces {
+                let mut d = diagnose_set(id, set, t0_ms, sex, age, max_activation)?;
+                stemi += usize::from(d.st_elevation);
+                out.publish(&mut d)?;
+            }
+            let summary = format!(
+                "subject {} ({}, {age} y): STEMI criteria met in {stemi} of {} electrode placements",
+                anatomy.subject_id,
+                sex_text,
+                traces.len()
+            );
+            tracing::info!("{summary}");
+            ctx.report(
+                NodeState::Done,
+                NodeProgress {
+                    progress: 1.0,
+                    message: summary,
+                    ..NodeProgress::default()
+                },
+            )?;
+            return Ok(());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,298 @@
+//! Zenoh between hosts. Zenoh's defaults listen on every interface and scout by multicast, so
+//! this transport always sets both explicitly; lossless topics use blocking congestion control
+//! (Zenoh drops under load by default), and latched topics are served to late joiners by a
+//! queryable that answers with the last payload.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, bounded};
+use serde::{Deserialize, Serialize};
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+use super::{BusError, RawPublisher, RawSubscriber, TopicSpec, Transport, TransportKind};
+
+fn err(op: &'static str, topic: &str, e: impl std::fmt::Display) -> BusError {
+    BusError::Zenoh {
+        op,
+        topic: topic.to_string(),
+        reason: e.to_string(),
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    #[default]
+    Peer,
+    Router,
+    Client,
+}
+
+impl std::str::FromStr for ZenohMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "peer" => Ok(Self::Peer),
+            "router" => Ok(Self::Router),
+            "client" => Ok(Self::Client),
+            o => Err(format!(
+                "unknown zenoh mode {o:?}: expected peer, router or client"
+            )),
+        }
+    }
+}
+
+/// How a node joins Zenoh. Endpoints are explicit; multicast scouting is always off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohConfig {
+    #[serde(default)]
+    pub mode: ZenohMode,
+    /// e.g. `tcp/127.0.0.1:7447`. Empty: listen nowhere (a peer that only connects).
+    #[serde(default)]
+    pub listen: Vec<String>,
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// A Zenoh JSON5 config file applied first; the fields above override it.
+    #[serde(default)]
+    pub config_file: Option<PathBuf>,
+    /// Gossip scouting, so peers that meet through a router find each other.
+    #[serde(default = "default_gossip")]
+    pub gossip: bool,
+}
+
+fn default_gossip() -> bool {
+    true
+}
+
+impl ZenohConfig {
+    /// A peer listening on one loopback endpoint and connecting to others.
+    pub fn loopback_peer(listen: Option<&str>, connect: &[&str]) -> Self {
+        Self {
+            mode: ZenohMode::Peer,
+            listen: listen.map(|l| vec![l.to_string()]).unwrap_or_default(),
+            connect: connect.iter().map(|s| s.to_string()).collect(),
+            config_file: None,
+            gossip: true,
+        }
+    }
+
+    fn to_zenoh(&self) -> Result<zenoh::Config, BusError> {
+        let cfg_err =
+            |what: &str, e: &dyn std::fmt::Display| BusError::ZenohConfig(format!("{what}: {e}"));
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| cfg_err(&path.display().to_string(), &e))?,
+            None => zenoh::Config::default(),
+        };
+        let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+        let mode = match self.mode {
+            ZenohMode::Peer => "\"peer\"",
+            ZenohMode::Router => "\"router\"",
+            ZenohMode::Client => "\"client\"",
+        };
+        let entries = [
+            ("mode", mode.to_string()),
+            ("listen/endpoints", json(&self.listen)),
+            ("connect/endpoints", json(&self.connect)),
+            ("scouting/multicast/enabled", "false".to_string()),
+            ("scouting/gossip/enabled", self.gossip.to_string()),
+        ];
+        for (key, value) in entries {
+            // A config file's endpoints stand unless the launch file names some.
+            if self.config_file.is_some() && value == "[]" {
+                continue;
+            }
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| cfg_err(key, &e))?;
+        }
+        Ok(config)
+    }
+}
+
+/// One Zenoh session per process.
+#[derive(Clone)]
+pub struct ZenohTransport {
+    session: zenoh::Session,
+}
+
+impl std::fmt::Debug for ZenohTransport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "ZenohTransport({})", self.session.zid())
+    }
+}
+
+impl ZenohTransport {
+    pub fn open(config: &ZenohConfig) -> Result<Self, BusError> {
+        let session = zenoh::open(config.to_zenoh()?).wait().map_err(|e| {
+            BusError::ZenohConfig(format!("opening a session with {config:?}: {e}"))
+        })?;
+        Ok(Self { session })
+    }
+
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+}
+
+impl Transport for ZenohTransport {
+    fn kind(&self) -> TransportKind {
+        TransportKind::Zenoh
+    }
+
+    fn publisher(&self, topic: &TopicSpec) -> Result<Box<dyn RawPublisher>, BusError> {
+        let congestion = if topic.qos.lossless {
+            CongestionControl::Block
+        } else {
+            CongestionControl::Drop
+        };
+        let publisher = self
+            .session
+            .declare_publisher(topic.key.clone())
+            .congestion_control(congestion)
+            .wait()
+            .map_err(|e| err("declare publisher", &topic.key, e))?;
+        let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
+        let queryable = if topic.qos.latched {
+            let latest = latest.clone();
+            let key = topic.key.clone();
+            Some(
+                self.session
+                    .declare_queryable(topic.key.clone())
+                    .callback(move |query| {
+                        let payload = latest.lock().ok().and_then(|l| l.clone());
+                        if let Some(p) = payload
+                            && let Err(e) = query.reply(key.clone(), p).wait()
+                        {
+                            tracing::warn!(topic = %key, "latched reply failed: {e}");
+                        }
+                    })
+                    .wait()
+                    .map_err(|e| err("declare queryable", &topic.key, e))?,
+            )
+        } else {
+            None
+        };
+        Ok(Box::new(ZenohPublisher {
+            key: topic.key.clone(),
+            publisher,
+            latest,
+            _queryable: queryable,
+        }))
+    }
+
+    fn close(&self) -> Result<(), BusError> {
+        // Closing sends what the transmit queues still hold before the links go down; a
+        // process that just exits could lose its last messages.
+        self.session
+            .close()
+            .wait()
+            .map_err(|e| err("close", "session", e))
+    }
+
+    fn subscriber(&self, topic: &TopicSpec) -> Result<Box<dyn RawSubscriber>, BusError> {
+        let (tx, rx): (Sender<Vec<u8>>, Receiver<Vec<u8>>) =
+            bounded(if topic.qos.large { 4 } else { 256 });
+        let live = tx.clone();
+        // Blocking in the callback when the queue is full pushes back through TCP to a
+        // lossless publisher; nothing is dropped here.
+        let subscriber = self
+            .session
+            .declare_subscriber(topic.key.clone())
+            .callback(move |sample| {
+                let _ = live.send(sample.payload().to_bytes().into_owned());
+            })
+            .wait()
+            .map_err(|e| err("declare subscriber", &topic.key, e))?;
+        if topic.qos.latched {
+            let key = topic.key.clone();
+            self.session
+                .get(topic.key.clone())
+                .callback(move |reply| match reply.result() {
+                    Ok(sample) => {
+                        let _ = tx.send(sample.payload().to_bytes().into_owned());
+                    }
+                    Err(e) => tracing::debug!(topic = %key, "latched query error: {:?}", e.payload().to_bytes()),
+                })
+                .timeout(Duration::from_secs(5))
+                .wait()
+                .map_err(|e| err("query latched value", &topic.key, e))?;
+        }
+        Ok(Box::new(ZenohSubscriber {
+            key: topic.key.clone(),
+            rx,
+            latched: topic.qos.latched,
+            last: None,
+            _subscriber: subscriber,
+        }))
+    }
+}
+
+struct ZenohPublisher {
+    key: String,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    latest: Arc<Mutex<Option<Vec<u8>>>>,
+    _queryable: Option<zenoh::query::Queryable<()>>,
+}
+
+impl RawPublisher for ZenohPublisher {
+    fn publish_with(
+        &mut self,
+        len: usize,
+        fill: &mut dyn FnMut(&mut [u8]),
+    ) -> Result<(), BusError> {
+        let mut buf = vec![0u8; len];
+        fill(&mut buf);
+        if self._queryable.is_some()
+            && let Ok(mut l) = self.latest.lock()
+        {
+            *l = Some(buf.clone());
+        }
+        self.publisher
+            .put(buf)
+            .wait()
+            .map_err(|e| err("put", &self.key, e))
+    }
+}
+
+struct ZenohSubscriber {
+    key: String,
+    rx: Receiver<Vec<u8>>,
+    latched: bool,
+    /// On latched topics the live sample and the query reply may both arrive: deliver once.
+    last: Option<Vec<u8>>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl RawSubscriber for ZenohSubscriber {
+    fn recv_with(
+        &mut self,
+        timeout: Duration,
+        on_payload: &mut dyn FnMut(&[u8]),
+    ) -> Result<bool, BusError> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            match self.rx.recv_timeout(left) {
+                Ok(p) => {
+                    if self.latched {
+                        if self.last.as_deref() == Some(&p[..]) {
+                            continue;
+                        }
+                        self.last = Some(p.clone());
+                    }
+                    on_payload(&p);
+                    return Ok(true);
+                }
+                Err(RecvTimeoutError::Timeout) => return Ok(false),
+                Err(RecvTimeoutError::Disconnected) => {
+                    return Err(err("receive", &self.key, "session closed"));
+                }
+            }
+        }
+    }
+}

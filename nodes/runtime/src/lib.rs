@@ -1,0 +1,14 @@
+//! What every cardiotwin node stands on: the bus (iceoryx2, Zenoh, in-process), declared
+//! parameters, the node context (status, shutdown) and the options every node shares.
+
+pub mod bus;
+pub mod convert;
+pub mod node;
+pub mod params;
+
+pub use bus::{Bus, BusError, Publisher, Subscriber, TransportKind, ZenohConfig, ZenohMode};
+pub use node::{
+    ContextError, LatchedPublisher, NodeContext, NodeError, NodeOptions, NodeProgress, NodeState,
+    ShutdownFlag, open_transport,
+};
+pub use params::{AppliesAt, ParamError, ParamKind, ParamSpec, ParamStore};

@@ -1,0 +1,239 @@
+//! The solver node: runs the monodomain solver on the Anatomy it receives and streams Vm
+//! frames (zero-copy on iceoryx2), an ActivationMap per beat and its progress.
+
+use std::time::{Duration, Instant};
+
+use cardiotwin_msgs::{ActivationMap, Anatomy, Header, VmFrame};
+use cardiotwin_runtime::convert::mesh_from_anatomy;
+use cardiotwin_runtime::{AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec};
+use cardiotwin_solver::monodomain::{CellModelKind, MonodomainConfig, Simulation};
+use cardiotwin_solver::stimulus::Stimulus;
+
+pub const KIND: &str = "solver";
+
+/// Niederer 2011's stimulus, 50 000 uA/cm^3 for 2 ms.
+const STIMULUS_UA_PER_CM3: f64 = 50_000.0;
+const STIMULUS_MS: f64 = 2.0;
+
+pub fn param_specs() -> Vec<ParamSpec> {
+    vec![
+        ParamSpec::string(
+            "model",
+            "ms",
+            AppliesAt::Restart,
+            "cell model: ms (Mitchell-Schaeffer), tt06 or torord",
+        ),
+        ParamSpec::i64(
+            "beats",
+            1,
+            "",
+            (Some(1.0), Some(1000.0)),
+            AppliesAt::Restart,
+            "beats to simulate",
+        ),
+        ParamSpec::f64(
+            "bcl_ms",
+            600.0,
+            "ms",
+            (Some(100.0), Some(5000.0)),
+            AppliesAt::Restart,
+            "basic cycle length",
+        ),
+        ParamSpec::f64(
+            "dt_ms",
+            0.05,
+            "ms",
+            (Some(0.001), Some(0.5)),
+            AppliesAt::Restart,
+            "time step",
+        ),
+        ParamSpec::f64(
+            "frame_interval_ms",
+            1.0,
+            "ms",
+            (Some(0.1), Some(100.0)),
+            AppliesAt::Restart,
+            "time between VmFrames (1 ms gives 1 kHz ECGs)",
+        ),
+        ParamSpec::string(
+            "wait_for",
+            "ecg",
+            AppliesAt::Restart,
+            "comma-separated nodes that must be running before the first frame",
+        ),
+        ParamSpec::i64(
+            "threads",
+            0,
+            "",
+            (Some(0.0), Some(256.0)),
+            AppliesAt::Restart,
+            "worker threads, 0 = all cores",
+        ),
+    ]
+}
+
+fn model(name: &str) -> Result<CellModelKind, NodeError> {
+    match name {
+        "ms" => Ok(CellModelKind::MitchellSchaeffer),
+        "tt06" => Ok(CellModelKind::TenTusscher2006),
+        "torord" => Ok(CellModelKind::ToRORd),
+        o => Err(NodeError::Input {
+            what: "parameter model".into(),
+            reason: format!("{o:?}: expected ms, tt06 or torord"),
+        }),
+    }
+}
+
+/// One stimulus per distinct activation time of the anatomy's early sites, every beat.
+fn stimuli(
+    anatomy: &Anatomy,
+    config: &MonodomainConfig,
+    bcl_ms: f64,
+    beats: u32,
+) -> Result<Vec<Stimulus>, NodeError> {
+    if anatomy.stimulus_cells.is_empty()
+        || anatomy.stimulus_cells.len() != anatomy.stimulus_times_ms.len()
+    {
+        return Err(NodeError::Input {
+            what: "Anatomy.stimulus_cells".into(),
+            reason: format!(
+                "{} cells with {} times: need one time per cell, at least one",
+                anatomy.stimulus_cells.len(),
+                anatomy.stimulus_times_ms.len()
+            ),
+        });
+    }
+    let mut by_time: std::collections::BTreeMap<u32, Vec<u32>> = Default::default();
+    for (&c, &t) in anatomy
+        .stimulus_cells
+        .iter()
+        .zip(&anatomy.stimulus_times_ms)
+    {
+        by_time
+            .entry((t.max(0.0) * 1000.0) as u32)
+            .or_default()
+            .push(c);
+    }
+    let amplitude = Stimulus::amplitude_from_ua_per_cm3(
+        STIMULUS_UA_PER_CM3,
+        config.chi_per_mm,
+        config.cm_uf_per_cm2,
+    );
+    Ok(by_time
+        .into_iter()
+        .map(|(t_us, cells)| Stimulus {
+            cells,
+            start_ms: f64::from(t_us) / 1000.0,
+            duration_ms: STIMULUS_MS,
+            amplitude,
+            period_ms: bcl_ms,
+            beats,
+        })
+        .collect())
+}
+
+pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
+    let mut anatomy_sub = ctx.bus.subscriber::<Anatomy>()?;
+    let Some(anatomy) = ctx.wait_latched(&mut anatomy_sub)? else {
+        return Ok(());
+    };
+    let mesh = mesh_from_anatomy(&anatomy).map_err(|e| NodeError::Input {
+        what: "anatomy".into(),
+        reason: e.to_string(),
+    })?;
+    let p = &ctx.params;
+    let beats = u32::try_from(p.i64("beats")).unwrap_or(1);
+    let bcl_ms = p.f64("bcl_ms");
+    let interval_ms = p.f64("frame_interval_ms");
+    let config = MonodomainConfig {
+        dt_ms: p.f64("dt_ms"),
+        threads: usize::try_from(p.i64("threads")).unwrap_or(0),
+        ..MonodomainConfig::default()
+    };
+    let kind = model(&p.string("model"))?;
+    let wait_for: Vec<String> = p
+        .string("wait_for")
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(String::from)
+        .collect();
+    let stimuli = stimuli(&anatomy, &config, bcl_ms, beats)?;
+    let mut sim = Simulation::new(&mesh, kind, config, stimuli)
+        .map_err(|e| NodeError::Compute(e.to_string()))?;
+    let cells = sim.len();
+    let mut vm_pub = ctx.bus.publisher_on::<VmFrame>(
+        <VmFrame as cardiotwin_msgs::Message>::TOPIC,
+        256 + 4 * cells,
+    )?;
+    let mut act_pub = ctx.bus.publisher_on::<ActivationMap>(
+        <ActivationMap as cardiotwin_msgs::Message>::TOPIC,
+        256 + 8 * cells,
+    )?;
+    tracing::info!(subject = %anatomy.subject_id, cells, model = kind.name(), beats, bcl_ms, "solver ready; waiting for {wait_for:?}");
+    if !ctx.wait_for_nodes(&wait_for, NodeState::Running)? {
+        return Ok(());
+    }
+    let total_ms = f64::from(beats) * bcl_ms;
+    let frames = (total_ms / interval_ms).round() as u64;
+    let started = Instant::now();
+    let steps_per_frame = (interval_ms / sim.config().dt_ms).round().max(1.0);
+    for k in 0..=frames {
+        if ctx.should_stop() {
+            tracing::warn!("stopped at {:.1} ms of {total_ms} ms", sim.time_ms());
+            return Ok(());
+        }
+        let t = k as f64 * interval_ms;
+        sim.advance_to(t)
+            .map_err(|e| NodeError::Compute(e.to_string()))?;
+        let beat = ((t / bcl_ms) as u32).min(beats - 1);
+        vm_pub.publish_vm_with(t, beat, k == frames, cells, &mut |out| sim.write_vm_mv(out))?;
+        let beat_end = k > 0 && (((k as f64) * interval_ms) % bcl_ms).abs() < interval_ms * 0.5;
+        if beat_end || k == frames {
+            let mut m = ActivationMap {
+                header: Header {
+                    sim_time_ms: t,
+                    ..Header::default()
+                },
+                beat,
+                activation_ms: sim.activation_times_ms().to_vec(),
+                repolarisation_ms: sim.repolarisation_times_ms().to_vec(),
+            };
+            act_pub.publish(&mut m)?;
+        }
+        let wall = started.elapsed().as_secs_f64();
+        ctx.tick(
+            || NodeProgress {
+                progress: t / total_ms,
+                beats_done: beat,
+                sim_time_ms: t,
+                cell_steps_per_s: (k as f64 * steps_per_frame * cells as f64) / wall.max(1e-9),
+                eta_s: if t > 0.0 {
+                    wall * (total_ms - t) / t
+                } else {
+                    f64::NAN
+                },
+                message: String::new(),
+            },
+            Duration::from_millis(500),
+        )?;
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let rate = (frames as f64 * steps_per_frame * cells as f64) / wall.max(1e-9);
+    tracing::info!(
+        "simulated {total_ms} ms on {cells} cells in {wall:.2} s ({:.2e} cell-steps/s)",
+        rate
+    );
+    ctx.report(
+        NodeState::Done,
+        NodeProgress {
+            progress: 1.0,
+            beats_done: beats,
+            sim_time_ms: total_ms,
+            cell_steps_per_s: rate,
+            eta_s: 0.0,
+            message: String::new(),
+        },
+    )?;
+    Ok(())
+}

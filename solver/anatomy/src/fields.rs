@@ -1,0 +1,259 @@
+//! Per-cell tissue properties derived from the coordinates, identical for every anatomy: cell
+//! type by transmural depth, the fast endocardial layer, the apicobasal IKs gradient,
+//! rule-based fibres and the early activation sites.
+
+use crate::math::{self, Vec3};
+use crate::{AnatomyError, Uvc};
+use cardiotwin_solver::{CellType, VoxelMesh};
+use serde::{Deserialize, Serialize};
+
+/// How IKs is scaled along the apicobasal coordinate. The paper's text (Methods) gives the
+/// factor `2^(2 ab - 1)` and, in the same sentence, "0.2x at the base to 5x at the apex"; the
+/// two disagree in range (the formula spans 0.5..2 for ab in [0, 1]) and, in Cobiveco's
+/// convention (ab 0 apex, 1 base), in direction (the formula is largest at the base).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum IksGradient {
+    /// Default: `2^(1 - 2 ab)`, i.e. the paper's formula with its apicobasal coordinate running
+    /// from the base (0) to the apex (1), as MonoAlg3D's input does: 2x at the apex, 0.5x at
+    /// the base. This keeps the formula's span and the direction the text and its source
+    /// (Szentandrassy et al. 2005: more IKs, shorter APD at the apex) agree on. The formula is
+    /// kept over "0.2..5" because a 25-fold span of GKs cannot give the quoted 10 ms APD
+    /// difference in ToR-ORd, whose APD is insensitive to IKs; a 4-fold span can.
+    ApexHigh,
+    /// The formula literally in Cobiveco ab: `2^(2 ab - 1)` (0.5x apex, 2x base).
+    Literal,
+    /// The text's log-linear 5x at the apex to 0.2x at the base: `5^(1 - 2 ab)`.
+    TextRange,
+    /// No gradient.
+    Uniform,
+}
+
+impl IksGradient {
+    pub fn factor(self, ab: f64) -> f64 {
+        match self {
+            Self::ApexHigh => 2f64.powf(1.0 - 2.0 * ab),
+            Self::Literal => 2f64.powf(2.0 * ab - 1.0),
+            Self::TextRange => 5f64.powf(1.0 - 2.0 * ab),
+            Self::Uniform => 1.0,
+        }
+    }
+}
+
+/// Thresholds on the transmural coordinate (1 endocardium, 0 epicardium).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TissueRules {
+    /// Cells with `tm >= endo_min_tm` are endocardial. The paper does not state its split; the
+    /// default 0.7 / 0.3 (30% endo, 40% mid, 30% epi) is the common choice with ToR-ORd.
+    pub endo_min_tm: f64,
+    /// Cells with `tm < epi_max_tm` are epicardial.
+    pub epi_max_tm: f64,
+    /// Innermost fraction of transmurality in the fast endocardial layer (paper: 18%).
+    pub fast_layer_fraction: f64,
+    /// Conductivity multiplier of that layer (paper: 4).
+    pub fast_layer_scale: f64,
+    pub iks: IksGradient,
+}
+
+impl Default for TissueRules {
+    fn default() -> Self {
+        Self {
+            endo_min_tm: 0.7,
+            epi_max_tm: 0.3,
+            fast_layer_fraction: 0.18,
+            fast_layer_scale: 4.0,
+            iks: IksGradient::ApexHigh,
+        }
+    }
+}
+
+/// Sets `cell_type`, `conductivity_scale` (fast layer) and `iks_scale` from the coordinates.
+/// Zones and their conductivity are left to [`crate::infarct`].
+pub fn apply_tissue_rules(mesh: &mut VoxelMesh, uvc: &Uvc, rules: &TissueRules) {
+    let fast_min_tm = 1.0 - rules.fast_layer_fraction;
+    for c in 0..mesh.len() {
+        let tm = f64::from(uvc.tm[c]);
+        mesh.cell_type[c] = if tm >= rules.endo_min_tm {
+            CellType::Endo
+        } else if tm < rules.epi_max_tm {
+            CellType::Epi
+        } else {
+            CellType::Mid
+        };
+        mesh.conductivity_scale[c] = if tm >= fast_min_tm {
+            rules.fast_layer_scale as f32
+        } else {
+            1.0
+        };
+        mesh.iks_scale[c] = rules.iks.factor(f64::from(uvc.ab[c])) as f32;
+    }
+}
+
+/// Rule-based fibre frame at one cell (after Bayer et al. 2012 / Doste et al. 2019, the rule
+/// family the paper cites): with `e_t` the unit transmural direction pointing away from the
+/// cell's endocardium, `e_l` the long axis (apex to base) made orthogonal to it and
+/// `e_c = e_l x e_t` the circumferential direction, the fibre is
+/// `cos(a) e_c + sin(a) e_l` with helix angle `a = -60 deg + 120 deg * tm` (+60 at the
+/// endocardium, tm = 1, to -60 at the epicardium, tm = 0); the sheet is `e_t` (transmural) and
+/// the normal `fibre x sheet`. The three are unit and orthogonal by construction. Where `e_t`
+/// is parallel to the long axis (the apex cap) any short-axis direction serves as `e_l`.
+pub fn fibre_frame(outward: Vec3, long_axis: Vec3, tm: f64) -> Option<[[f32; 3]; 3]> {
+    let e_t = math::normalise(outward)?;
+    let e_l = math::normalise(math::reject(long_axis, e_t))
+        .or_else(|| math::normalise(math::reject([1.0, 0.0, 0.0], e_t)))
+        .or_else(|| math::normalise(math::reject([0.0, 1.0, 0.0], e_t)))?;
+    let e_c = math::cross(e_l, e_t);
+    let a = (-60.0 + 120.0 * tm.clamp(0.0, 1.0)).to_radians();
+    let f = math::add(math::scale(e_c, a.cos()), math::scale(e_l, a.sin()));
+    let n = math::cross(f, e_t);
+    let to32 = |v: Vec3| [v[0] as f32, v[1] as f32, v[2] as f32];
+    Some([to32(f), to32(e_t), to32(n)])
+}
+
+/// Makes a fibre / sheet pair read from data unit and orthogonal in f32 (Gram-Schmidt: the
+/// sheet loses its fibre component) and sets the normal to `fibre x sheet`. `None` if either is
+/// zero or they are parallel.
+pub fn orthonormalise(fibre: Vec3, sheet: Vec3) -> Option<[[f32; 3]; 3]> {
+    let f = math::normalise(fibre)?;
+    let s = math::normalise(math::reject(sheet, f))?;
+    let n = math::cross(f, s);
+    let to32 = |v: Vec3| [v[0] as f32, v[1] as f32, v[2] as f32];
+    Some([to32(f), to32(s), to32(n)])
+}
+
+/// An early activation site by coordinates, so that the same site exists in every anatomy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActivationSiteSpec {
+    pub name: String,
+    pub ab: f64,
+    pub rt: f64,
+    /// 0 LV, 1 RV.
+    pub tv: f64,
+    /// Endocardial cells within this distance of the site's centre cell are stimulated.
+    pub radius_mm: f64,
+    /// Stimulus time relative to the beat, ms.
+    pub time_ms: f64,
+}
+
+/// The default sites. The paper (Methods, SM1) says its sites were placed on the endocardium
+/// with Cobiveco coordinates but lists no values; these follow the earliest endocardial
+/// breakthroughs of Durrer et al. 1970 (Circulation 41:899) that human ventricular models of the
+/// paper's group use: LV mid-septum, LV high anterior paraseptal, LV low posterior paraseptal,
+/// RV septum and RV free wall at the moderator band. All at t = 0 (the fast endocardial layer
+/// spreads activation); the radii cover a few cells at 0.5-2 mm.
+pub fn standard_activation_sites() -> Vec<ActivationSiteSpec> {
+    let site = |name: &str, ab: f64, rt: f64, tv: f64| ActivationSiteSpec {
+        name: name.to_owned(),
+        ab,
+        rt,
+        tv,
+        radius_mm: 3.0,
+        time_ms: 0.0,
+    };
+    vec![
+        site("lv_septal", 0.5, 0.83, 0.0),
+        site("lv_anterior_paraseptal", 0.75, 0.62, 0.0),
+        site("lv_posterior_paraseptal", 0.35, 0.05, 0.0),
+        site("rv_septal", 0.5, 0.83, 1.0),
+        site("rv_moderator_band", 0.4, 0.33, 1.0),
+    ]
+}
+
+/// A placed activation site: the mesh cells to stimulate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActivationSite {
+    pub spec: ActivationSiteSpec,
+    /// Centre of the cell that best matches the coordinates, mm.
+    pub centre_mm: Vec3,
+    pub cells: Vec<u32>,
+}
+
+/// Distance on the rotational coordinate, which wraps at 1.
+pub fn rt_distance(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(1.0);
+    d.min(1.0 - d)
+}
+
+/// For each spec: among endocardial cells (tm >= 0.9) of its ventricle, the cell nearest in
+/// (ab, rt) is the centre; the site is every cell of that ventricle with tm >= 0.8 within
+/// `radius_mm` of it (always at least the centre cell).
+pub fn place_activation_sites(
+    mesh: &VoxelMesh,
+    uvc: &Uvc,
+    specs: &[ActivationSiteSpec],
+) -> Result<Vec<ActivationSite>, AnatomyError> {
+    specs
+        .iter()
+        .map(|spec| {
+            let lv = spec.tv < 0.5;
+            let on_side = |c: usize| (uvc.tv[c] < 0.5) == lv;
+            let best = (0..mesh.len())
+                .filter(|&c| on_side(c) && uvc.tm[c] >= 0.9)
+                .map(|c| {
+                    let d_ab = f64::from(uvc.ab[c]) - spec.ab;
+                    let d_rt = rt_distance(f64::from(uvc.rt[c]), spec.rt);
+                    (c, d_ab * d_ab + d_rt * d_rt)
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .ok_or_else(|| AnatomyError::ActivationSite(spec.name.clone()))?
+                .0;
+            let centre_mm = mesh.centre_mm(best);
+            let r2 = spec.radius_mm * spec.radius_mm;
+            let mut cells: Vec<u32> = (0..mesh.len())
+                .filter(|&c| {
+                    on_side(c) && uvc.tm[c] >= 0.8 && {
+                        let d = math::sub(mesh.centre_mm(c), centre_mm);
+                        math::dot(d, d) <= r2
+                    }
+                })
+                .map(|c| c as u32)
+                .collect();
+            if cells.is_empty() {
+                cells.push(best as u32);
+            }
+            Ok(ActivationSite {
+                spec: spec.clone(),
+                centre_mm,
+                cells,
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fibre_frame_is_orthonormal_with_published_helix() {
+        let z = [0.0, 0.0, 1.0];
+        let endo = fibre_frame([1.0, 0.0, 0.0], z, 1.0).expect("frame");
+        let epi = fibre_frame([1.0, 0.0, 0.0], z, 0.0).expect("frame");
+        // Helix angle = elevation of the fibre above the short-axis plane.
+        let elev = |f: [f32; 3]| f64::from(f[2]).asin().to_degrees();
+        assert!((elev(endo[0]) - 60.0).abs() < 1e-4);
+        assert!((elev(epi[0]) + 60.0).abs() < 1e-4);
+        for fr in [
+            endo,
+            epi,
+            fibre_frame([0.3, 0.2, 0.9], z, 0.4).expect("frame"),
+        ] {
+            let d = |a: [f32; 3], b: [f32; 3]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f32>();
+            for v in fr {
+                assert!((d(v, v) - 1.0).abs() < 1e-6);
+            }
+            assert!(d(fr[0], fr[1]).abs() < 1e-6 && d(fr[1], fr[2]).abs() < 1e-6);
+        }
+        assert!(
+            fibre_frame([0.0, 0.0, 1.0], z, 0.5).is_some(),
+            "apex cap has a frame"
+        );
+    }
+
+    #[test]
+    fn iks_gradient_choices() {
+        let g = IksGradient::ApexHigh;
+        assert!((g.factor(0.0) - 2.0).abs() < 1e-12 && (g.factor(1.0) - 0.5).abs() < 1e-12);
+        assert!((IksGradient::TextRange.factor(0.0) - 5.0).abs() < 1e-12);
+        assert!((IksGradient::Literal.factor(1.0) - 2.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,173 @@
+//! Cell models behind one trait, and their structure-of-arrays state storage.
+//!
+//! Every model's state vector starts with the membrane potential in mV (`y[0]`); currents are
+//! in uA/uF (= mV/ms), so `dV/dt = -I_ion + stim` with the stimulus in mV/ms, positive
+//! depolarising. Gates use Rush-Larsen (exact exponential update at frozen voltage), other
+//! states forward Euler.
+
+pub mod mitchell_schaeffer;
+pub mod remodelling;
+pub mod table;
+pub mod tentusscher2006;
+pub mod torord;
+
+use serde::{Deserialize, Serialize};
+
+use crate::mesh::CellType;
+
+pub use mitchell_schaeffer::MitchellSchaeffer;
+pub use remodelling::Remodelling;
+pub use tentusscher2006::TenTusscher2006;
+pub use torord::ToRORd;
+
+/// Largest state count of any model (ToR-ORd has 43); sizes the per-cell stack buffer.
+pub const MAX_STATES: usize = 48;
+
+/// Electrophysiological condition of one cell (paper, supplement Table 2).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default, PartialOrd, Ord,
+)]
+pub enum Scenario {
+    #[default]
+    Healthy,
+    /// Acute ischemia (hours): ko 8.5 mM, IKATP on, INa and ICaL inhibited.
+    Ischemia,
+    /// Border zone of a healing infarct (weeks).
+    BorderZone,
+    /// Core of a healing infarct (weeks).
+    Infarct,
+}
+
+impl std::str::FromStr for Scenario {
+    type Err = crate::error::SolverError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "healthy" => Ok(Self::Healthy),
+            "ischemia" => Ok(Self::Ischemia),
+            "border" | "border-zone" | "bz" => Ok(Self::BorderZone),
+            "infarct" => Ok(Self::Infarct),
+            other => Err(crate::error::SolverError::UnknownScenario(other.to_owned())),
+        }
+    }
+}
+
+impl Scenario {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Healthy => "healthy",
+            Self::Ischemia => "ischemia",
+            Self::BorderZone => "border",
+            Self::Infarct => "infarct",
+        }
+    }
+}
+
+/// A cell model: equations plus per-cell parameter sets.
+///
+/// `Params` is the model's parameter set for one (cell type, scenario); per-cell IKs scaling is
+/// passed separately because it varies continuously over the heart.
+pub trait CellModel: Send + Sync + std::fmt::Debug + Clone + 'static {
+    type Params: Copy + Send + Sync + std::fmt::Debug;
+    /// Precomputed data for a fixed dt (voltage lookup tables), used by the tissue loop.
+    type Table: Send + Sync + std::fmt::Debug;
+    /// Number of states, including `V` at index 0.
+    const N_STATES: usize;
+    /// Index of intracellular calcium (mM) in the state vector, if the model has one.
+    const CAI_INDEX: Option<usize>;
+
+    fn state_names(&self) -> &'static [&'static str];
+    fn params(&self, cell_type: CellType, scenario: Scenario) -> Self::Params;
+    /// The model authors' initial conditions for this parameter set.
+    fn initial_state(&self, p: &Self::Params, y: &mut [f64]);
+    /// All derivatives (per ms) at state `y`, without stimulus. Used for validation.
+    fn rhs(&self, p: &Self::Params, iks_scale: f64, y: &[f64], dy: &mut [f64]);
+    /// One time step in place: Rush-Larsen for gates, forward Euler otherwise.
+    fn step(
+        &self,
+        p: &Self::Params,
+        iks_scale: f64,
+        y: &mut [f64],
+        stim_mv_per_ms: f64,
+        dt_ms: f64,
+    );
+    /// Builds the tissue loop's precomputed data for steps of `dt_ms`.
+    fn table(&self, dt_ms: f64) -> Self::Table;
+    /// As [`CellModel::step`], using the precomputed data (tabulated voltage terms, linearly
+    /// interpolated); agrees with `step` to interpolation error.
+    fn step_with(
+        &self,
+        table: &Self::Table,
+        p: &Self::Params,
+        iks_scale: f64,
+        y: &mut [f64],
+        stim_mv_per_ms: f64,
+        dt_ms: f64,
+    );
+    /// Largest dt (ms) at which the model's explicit parts are known to be stable.
+    fn max_dt_ms(&self) -> f64;
+}
+
+/// Cells per block of the structure-of-arrays layout.
+pub const LANES: usize = 32;
+
+/// States 1.. of all cells, in blocks of `LANES` cells laid out state-major within the block
+/// (`block[s * LANES + lane]`), so one state of neighbouring cells is contiguous and blocks
+/// are independent units of parallel work. `V` lives in a separate array shared with diffusion.
+#[derive(Debug, Clone)]
+pub struct SoaStates {
+    pub(crate) n_cells: usize,
+    pub(crate) n_states: usize,
+    pub(crate) data: Vec<f64>,
+}
+
+impl SoaStates {
+    /// Allocates for `n_cells` cells of a model with `n_states` states (V included).
+    pub fn new(n_cells: usize, n_states: usize) -> Self {
+        let blocks = n_cells.div_ceil(LANES);
+        Self {
+            n_cells,
+            n_states,
+            data: vec![0.0; blocks * (n_states - 1) * LANES],
+        }
+    }
+
+    pub fn block_len(&self) -> usize {
+        (self.n_states - 1) * LANES
+    }
+
+    /// Copies cell `c`'s states 1.. from `y[1..]`.
+    pub fn set_cell(&mut self, c: usize, y: &[f64]) {
+        let bl = self.block_len();
+        let (b, lane) = (c / LANES, c % LANES);
+        let block = &mut self.data[b * bl..(b + 1) * bl];
+        for s in 1..self.n_states {
+            block[(s - 1) * LANES + lane] = y[s];
+        }
+    }
+
+    /// Copies cell `c`'s states 1.. into `y[1..]`.
+    pub fn get_cell(&self, c: usize, y: &mut [f64]) {
+        let bl = self.block_len();
+        let (b, lane) = (c / LANES, c % LANES);
+        let block = &self.data[b * bl..(b + 1) * bl];
+        for s in 1..self.n_states {
+            y[s] = block[(s - 1) * LANES + lane];
+        }
+    }
+
+    /// Bytes of state per cell.
+    pub fn n_cells(&self) -> usize {
+        self.n_cells
+    }
+
+    pub fn bytes_per_cell(&self) -> usize {
+        (self.n_states - 1) * std::mem::size_of::<f64>()
+    }
+}
+
+/// Exact update of a gate `dg/dt = (inf - g) / tau` over `dt` at frozen voltage (Rush-Larsen).
+#[inline(always)]
+pub fn rush_larsen(g: f64, inf: f64, tau_ms: f64, dt_ms: f64) -> f64 {
+    inf + (g - inf) * (-dt_ms / tau_ms).exp()
+}
