@@ -163,7 +163,6 @@ impl<M: CellModel> Tissue<M> {
     }
 
     fn ode_step(&mut self, v: &mut [f64], stim: &[f64], dt_ms: f64) {
-        let n_states = M::N_STATES;
         let bl = self.states.block_len();
         let model = &self.model;
         let params = &self.params;
@@ -179,26 +178,7 @@ impl<M: CellModel> Tissue<M> {
                     .zip(self.iks.par_chunks(LANES)),
             )
             .for_each(|(((block, vb), sb), (pb, ib))| {
-                let mut y = [0.0f64; MAX_STATES];
-                for lane in 0..vb.len() {
-                    y[0] = vb[lane];
-                    for s in 1..n_states {
-                        y[s] = block[(s - 1) * LANES + lane];
-                    }
-                    let p = &params[pb[lane] as usize];
-                    model.step_with(
-                        table,
-                        p,
-                        f64::from(ib[lane]),
-                        &mut y[..n_states],
-                        sb[lane],
-                        dt_ms,
-                    );
-                    vb[lane] = y[0];
-                    for s in 1..n_states {
-                        block[(s - 1) * LANES + lane] = y[s];
-                    }
-                }
+                model.step_block(table, params, pb, ib, vb, sb, block, dt_ms);
             });
     }
 

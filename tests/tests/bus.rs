@@ -236,3 +236,53 @@ fn late_joiner_gets_the_latched_anatomy_on_zenoh() {
     peer.zenoh_connect = vec![endpoint];
     late_joiner(&opts, &peer);
 }
+
+/// Router deployments: two peers that only know a router (here a session in router mode,
+/// as zenohd would be) meet through it, gossip on.
+#[test]
+fn peers_meet_through_a_zenoh_router() {
+    use cardiotwin_runtime::bus::{ZenohConfig, ZenohMode, ZenohTransport};
+    let router_ep = format!("tcp/127.0.0.1:{}", free_port());
+    let _router = ZenohTransport::open(&ZenohConfig {
+        mode: ZenohMode::Router,
+        listen: vec![router_ep.clone()],
+        connect: vec![],
+        config_file: None,
+        gossip: true,
+    })
+    .expect("router session");
+    let mut opts = NodeOptions::new(&unique_session("router"), TransportKind::Zenoh);
+    opts.zenoh_listen = vec![format!("tcp/127.0.0.1:{}", free_port())];
+    opts.zenoh_connect = vec![router_ep.clone()];
+    let mut peer = NodeOptions::new(&opts.session, TransportKind::Zenoh);
+    peer.zenoh_connect = vec![router_ep];
+    let got = exchange(&opts, peer_args(&peer, &[]), false);
+    check_all_types(&got, &opts.session);
+}
+
+/// A Zenoh JSON5 config file is applied, and the launch file's endpoints override it.
+#[test]
+fn zenoh_config_file_is_read_and_bad_files_are_named() {
+    use cardiotwin_runtime::bus::{ZenohConfig, ZenohTransport};
+    let dir = std::env::temp_dir().join(unique_session("zcfg"));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let bad = dir.join("bad.json5");
+    std::fs::write(&bad, "{ mode: ").expect("write");
+    let cfg = ZenohConfig {
+        config_file: Some(bad.clone()),
+        ..ZenohConfig::default()
+    };
+    let e = ZenohTransport::open(&cfg).expect_err("broken file");
+    assert!(e.to_string().contains("bad.json5"), "{e}");
+    let good = dir.join("good.json5");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    std::fs::write(&good, format!("{{ mode: \"peer\", listen: {{ endpoints: [\"{ep}\"] }}, scouting: {{ multicast: {{ enabled: false }} }} }}")).expect("write");
+    let t = ZenohTransport::open(&ZenohConfig {
+        config_file: Some(good),
+        ..ZenohConfig::default()
+    })
+    .expect("good file");
+    let listening = std::net::TcpStream::connect(ep.trim_start_matches("tcp/")).is_ok();
+    drop(t);
+    assert!(listening, "the file's listen endpoint was not used");
+}

@@ -3,7 +3,9 @@
 
 use std::path::Path;
 
-use cardiotwin_anatomy::{Heart, ParametricSpec, Sex, dti::Dti004};
+use cardiotwin_anatomy::{
+    Heart, InfarctLocation, InfarctRequest, ParametricSpec, Sex, Stage, dti::Dti004,
+};
 use cardiotwin_msgs::Anatomy;
 use cardiotwin_runtime::convert::anatomy_from_mesh;
 use cardiotwin_runtime::{
@@ -15,9 +17,29 @@ pub const KIND: &str = "anatomy";
 pub fn param_specs() -> Vec<ParamSpec> {
     vec![
         ParamSpec::string(
+            "zone",
+            "none",
+            AppliesAt::NextStep,
+            "infarct or ischemic zone: none, anteroseptal or inferolateral",
+        ),
+        ParamSpec::string(
+            "stage",
+            "ischemia",
+            AppliesAt::NextStep,
+            "ischemia (acute) or infarct (healing scar)",
+        ),
+        ParamSpec::f64(
+            "zone_fraction",
+            0.15,
+            "",
+            (Some(0.01), Some(0.6)),
+            AppliesAt::NextStep,
+            "fraction of the myocardium in the zone (core + border)",
+        ),
+        ParamSpec::string(
             "subject",
             "female",
-            AppliesAt::Restart,
+            AppliesAt::NextStep,
             "female or male (parametric defaults), or dti004:<folder> (real subject)",
         ),
         ParamSpec::f64(
@@ -25,7 +47,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
             2.0,
             "mm",
             (Some(0.2), Some(5.0)),
-            AppliesAt::Restart,
+            AppliesAt::NextStep,
             "voxel spacing",
         ),
         ParamSpec::f64(
@@ -33,7 +55,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
             55.0,
             "years",
             (Some(0.0), Some(120.0)),
-            AppliesAt::Restart,
+            AppliesAt::NextStep,
             "age, for the diagnosis thresholds",
         ),
     ]
@@ -64,6 +86,40 @@ pub fn build_heart(params: &ParamStore) -> Result<Heart, NodeError> {
     };
     if heart.age_years.is_none() {
         heart.age_years = Some(params.f64("age_years"));
+    }
+    let location = match params.string("zone").as_str() {
+        "none" => None,
+        "anteroseptal" => Some(InfarctLocation::Anteroseptal),
+        "inferolateral" => Some(InfarctLocation::Inferolateral),
+        o => {
+            return Err(NodeError::Input {
+                what: "parameter zone".into(),
+                reason: format!("{o:?}: expected none, anteroseptal or inferolateral"),
+            });
+        }
+    };
+    if let Some(location) = location {
+        let stage = match params.string("stage").as_str() {
+            "ischemia" => Stage::AcuteIschemia,
+            "infarct" => Stage::Infarct,
+            o => {
+                return Err(NodeError::Input {
+                    what: "parameter stage".into(),
+                    reason: format!("{o:?}: expected ischemia or infarct"),
+                });
+            }
+        };
+        let zone = cardiotwin_anatomy::infarct::apply(
+            &mut heart,
+            &InfarctRequest::new(location, stage, params.f64("zone_fraction")),
+        )
+        .map_err(|e| err(&e))?;
+        tracing::info!(
+            core = zone.core_cells.len(),
+            border = zone.border_cells.len(),
+            fraction = format!("{:.3}", zone.affected_fraction),
+            "{location:?} {stage:?} zone"
+        );
     }
     Ok(heart)
 }
@@ -106,31 +162,49 @@ pub fn anatomy_msg(heart: &Heart) -> Anatomy {
     a
 }
 
+/// Publishes the heart, serves late joiners, and rebuilds and republishes it whenever a
+/// parameter change is accepted (a new subject or spacing), until shutdown.
 pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
-    let started = std::time::Instant::now();
-    let heart = build_heart(&ctx.params)?;
-    let mut msg = anatomy_msg(&heart);
-    tracing::info!(
-        subject = %msg.subject_id,
-        cells = msg.cell_count(),
-        volume_ml = format!("{:.1}", msg.myocardial_volume_ml),
-        "built the heart in {:.2} s",
-        started.elapsed().as_secs_f64()
-    );
-    let mut publisher = ctx.bus.publisher_on::<Anatomy>(
-        <Anatomy as cardiotwin_msgs::Message>::TOPIC,
-        msg.encode_len_hint(),
-    )?;
-    publisher.publish(&mut msg)?;
-    ctx.report(
-        NodeState::Running,
-        NodeProgress {
-            progress: 1.0,
-            message: format!("{} cells", msg.cell_count()),
-            ..NodeProgress::default()
-        },
-    )?;
-    ctx.serve_until_shutdown(&mut [&mut publisher])
+    let mut publisher: Option<cardiotwin_runtime::Publisher<Anatomy>> = None;
+    let mut rebuild = true;
+    while !ctx.should_stop() {
+        if rebuild {
+            let started = std::time::Instant::now();
+            let heart = build_heart(&ctx.params)?;
+            let mut msg = anatomy_msg(&heart);
+            tracing::info!(
+                subject = %msg.subject_id,
+                cells = msg.cell_count(),
+                volume_ml = format!("{:.1}", msg.myocardial_volume_ml),
+                "built the heart in {:.2} s",
+                started.elapsed().as_secs_f64()
+            );
+            let p = match publisher.as_mut() {
+                Some(p) => p,
+                None => publisher.insert(ctx.bus.publisher_on::<Anatomy>(
+                    <Anatomy as cardiotwin_msgs::Message>::TOPIC,
+                    msg.encode_len_hint(),
+                )?),
+            };
+            p.publish(&mut msg)?;
+            ctx.report(
+                NodeState::Running,
+                NodeProgress {
+                    progress: 1.0,
+                    message: format!("{} cells", msg.cell_count()),
+                    ..NodeProgress::default()
+                },
+            )?;
+        }
+        if let Some(p) = publisher.as_mut() {
+            p.serve_late_joiners()?;
+        }
+        rebuild = !ctx
+            .tick(NodeProgress::default, std::time::Duration::from_secs(2))?
+            .is_empty();
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    Ok(())
 }
 
 trait LenHint {

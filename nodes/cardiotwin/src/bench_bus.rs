@@ -99,8 +99,17 @@ pub fn peer(a: &BusPeerArgs) -> anyhow::Result<i32> {
         let got = sub.recv_vm_with(Duration::from_millis(50), &mut |f| {
             let now = wall_time_ns();
             let vm = f.vm_mv();
-            // Read every value once, as a consumer of the frame would.
-            let sum: f64 = vm.iter().map(|&x| f64::from(x)).sum();
+            // Read every value once, as a consumer of the frame would (eight lanes, so the
+            // pass runs at memory speed rather than at one add's latency per value).
+            let mut lanes = [0f32; 8];
+            let chunks = vm.chunks_exact(8);
+            let tail: f32 = chunks.remainder().iter().sum();
+            for c in chunks {
+                for (l, x) in lanes.iter_mut().zip(c) {
+                    *l += x;
+                }
+            }
+            let sum = f64::from(lanes.iter().sum::<f32>() + tail);
             (f.final_frame, f.header.wall_time_ns, now, vm.len(), sum)
         })?;
         let Some((last, sent, now, n, sum)) = got else {

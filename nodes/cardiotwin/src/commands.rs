@@ -14,6 +14,9 @@ pub enum BenchCommand {
     Bus(crate::bench_bus::BusBenchArgs),
     /// The Niederer et al. 2011 N-version benchmark: activation times at P1..P9.
     Niederer(NiedererArgs),
+    /// Lead-field matrix build time and the per-sample ECG product (W * Vm) against the
+    /// memory-bandwidth bound.
+    Leadfield(LeadfieldArgs),
     /// Hidden: the subscriber side of `bench bus`.
     #[command(hide = true)]
     BusPeer(crate::bench_bus::BusPeerArgs),
@@ -29,6 +32,22 @@ pub struct NiedererArgs {
     pub dt: f64,
     /// Worker threads (0: all cores).
     #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct LeadfieldArgs {
+    /// Mesh cells (1.2 million is one heart at 0.5 mm).
+    #[arg(long, default_value_t = 100_000)]
+    pub cells: usize,
+    /// Electrode positions (430 = 43 sets x 10 electrodes).
+    #[arg(long, default_value_t = 430)]
+    pub electrodes: usize,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// Print JSON.
     #[arg(long)]
@@ -83,6 +102,19 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<i32> {
     match cmd {
         BenchCommand::Bus(a) => crate::bench_bus::run(&a),
         BenchCommand::BusPeer(a) => crate::bench_bus::peer(&a),
+        BenchCommand::Leadfield(a) => {
+            let r = cardiotwin_ecg::bench_lead_fields(a.cells, a.electrodes, a.threads)
+                .context("lead-field benchmark")?;
+            let j = serde_json::to_value(&r)?;
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&j)?);
+            } else if let Some(o) = j.as_object() {
+                for (k, v) in o {
+                    println!("{k}: {v}");
+                }
+            }
+            Ok(0)
+        }
         BenchCommand::Niederer(a) => {
             let r = cardiotwin_solver::run_niederer(a.dx, a.dt, a.threads)
                 .context("Niederer benchmark")?;
@@ -178,6 +210,79 @@ pub fn delineate(a: &DelineateArgs) -> anyhow::Result<i32> {
                 r.st_mv,
                 r.t_end_ms
             );
+        }
+    }
+    Ok(0)
+}
+
+#[derive(Debug, clap::Args)]
+pub struct AnatomyArgs {
+    /// female or male (parametric defaults), or dti004:<folder> (the real subject).
+    #[arg(long, default_value = "female")]
+    pub subject: String,
+    /// Voxel spacing, mm.
+    #[arg(long, default_value_t = 1.5)]
+    pub spacing_mm: f64,
+    /// none, anteroseptal or inferolateral.
+    #[arg(long, default_value = "none")]
+    pub zone: String,
+    /// ischemia or infarct.
+    #[arg(long, default_value = "ischemia")]
+    pub stage: String,
+    /// Fraction of the myocardium in the zone.
+    #[arg(long, default_value_t = 0.15)]
+    pub zone_fraction: f64,
+    /// Write the mesh and its per-cell fields as legacy VTK (binary) for ParaView.
+    #[arg(long)]
+    pub vtk: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Builds a heart through the anatomy node's own path, so what this prints is what the
+/// anatomy node publishes.
+pub fn anatomy(a: &AnatomyArgs) -> anyhow::Result<i32> {
+    let mut values = serde_json::Map::new();
+    values.insert("subject".into(), a.subject.clone().into());
+    values.insert("spacing_mm".into(), a.spacing_mm.into());
+    values.insert("zone".into(), a.zone.clone().into());
+    values.insert("stage".into(), a.stage.clone().into());
+    values.insert("zone_fraction".into(), a.zone_fraction.into());
+    let params =
+        cardiotwin_runtime::ParamStore::new("anatomy", cardiotwin_node_anatomy::param_specs())
+            .with_values(&values)?;
+    let heart = cardiotwin_node_anatomy::build_heart(&params)?;
+    if let Some(path) = &a.vtk {
+        let f = std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+        );
+        cardiotwin_anatomy::vtk::write_heart(
+            &heart,
+            f,
+            cardiotwin_anatomy::vtk::VtkEncoding::Binary,
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
+    }
+    let zones = |z: cardiotwin_solver::Zone| heart.mesh.zone.iter().filter(|&&c| c == z).count();
+    let summary = serde_json::json!({
+        "subject_id": heart.subject_id,
+        "sex": heart.sex.map(|s| s.code()),
+        "cells": heart.mesh.len(),
+        "spacing_mm": heart.mesh.spacing_mm,
+        "myocardial_volume_ml": heart.myocardial_volume_ml,
+        "centre_mm": heart.centre_mm,
+        "orientation_deg": [heart.orientation.spin_deg, heart.orientation.verticality_deg, heart.orientation.tilt_deg],
+        "activation_sites": heart.activation_sites.len(),
+        "border_zone_cells": zones(cardiotwin_solver::Zone::BorderZone),
+        "infarct_core_cells": zones(cardiotwin_solver::Zone::InfarctCore),
+        "vtk": a.vtk.as_ref().map(|p| p.display().to_string()),
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else if let Some(o) = summary.as_object() {
+        for (k, v) in o {
+            println!("{k}: {v}");
         }
     }
     Ok(0)

@@ -11,7 +11,14 @@ use cardiotwin_runtime::{
 };
 
 /// The node kinds this binary runs.
-pub const NODE_KINDS: &[&str] = &["anatomy", "electrodes", "solver", "ecg", "diagnosis"];
+pub const NODE_KINDS: &[&str] = &[
+    "anatomy",
+    "electrodes",
+    "solver",
+    "ecg",
+    "diagnosis",
+    "recorder",
+];
 
 const DEMO_TOML: &str = include_str!("../../../launch_configs/demo.toml");
 
@@ -20,6 +27,9 @@ pub struct DemoArgs {
     /// Print the session report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Session id on the bus (default: the launch file's session name).
+    #[arg(long)]
+    pub session: Option<String>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -29,12 +39,21 @@ pub struct LaunchArgs {
     /// Print the session report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Session id on the bus (default: the launch file's session name); two sessions with
+    /// different ids never see each other's messages.
+    #[arg(long)]
+    pub session: Option<String>,
 }
 
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct NodeArgs {
+    /// `cardiotwin node list`: the nodes on the bus (see `cardiotwin node list --help`).
+    #[command(subcommand)]
+    pub introspect: Option<crate::introspect::NodeCommand>,
     /// Node kind: anatomy, electrodes, solver, ecg or diagnosis.
-    pub kind: String,
+    #[arg(required = true)]
+    pub kind: Option<String>,
     #[command(flatten)]
     pub opts: NodeOptions,
 }
@@ -48,18 +67,18 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<i32> {
         l.check_kinds(NODE_KINDS)?;
         l
     };
-    supervise(&launch, args.json)
+    supervise(&launch, args.json, args.session.as_deref())
 }
 
 pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let launch = LaunchFile::load(&args.file, NODE_KINDS)?;
-    supervise(&launch, args.json)
+    supervise(&launch, args.json, args.session.as_deref())
 }
 
-fn supervise(launch: &LaunchFile, json: bool) -> anyhow::Result<i32> {
+fn supervise(launch: &LaunchFile, json: bool, session: Option<&str>) -> anyhow::Result<i32> {
     let exe = std::env::current_exe().context("locating the cardiotwin binary")?;
-    // One session id per run: two runs of the same file never see each other's messages.
-    let session = format!("{}-{}", launch.session.name, std::process::id());
+    let session = session.unwrap_or(&launch.session.name).to_string();
+    cardiotwin_runtime::bus::check_name(&session).context("--session")?;
     let command_for = |node: &NodeSpec| -> Command {
         let mut cmd = Command::new(&exe);
         let transport = match launch.session.transport {
@@ -112,6 +131,7 @@ fn specs(kind: &str) -> Option<Vec<ParamSpec>> {
         "solver" => cardiotwin_node_solver::param_specs(),
         "ecg" => cardiotwin_node_ecg::param_specs(),
         "diagnosis" => cardiotwin_node_diagnosis::param_specs(),
+        "recorder" => cardiotwin_node_recorder::param_specs(),
         _ => return None,
     })
 }
@@ -134,6 +154,7 @@ pub fn run_node(kind: &str, opts: &NodeOptions, shutdown: ShutdownFlag) -> anyho
         "electrodes" => cardiotwin_node_electrodes::run(&mut ctx),
         "solver" => cardiotwin_node_solver::run(&mut ctx),
         "ecg" => cardiotwin_node_ecg::run(&mut ctx),
+        "recorder" => cardiotwin_node_recorder::run(&mut ctx),
         _ => cardiotwin_node_diagnosis::run(&mut ctx),
     };
     if let Err(e) = &result {
@@ -149,7 +170,11 @@ pub fn run_node(kind: &str, opts: &NodeOptions, shutdown: ShutdownFlag) -> anyho
 }
 
 pub fn node(args: &NodeArgs) -> anyhow::Result<i32> {
+    if let Some(cmd) = &args.introspect {
+        return crate::introspect::node_command(cmd);
+    }
+    let kind = args.kind.as_deref().context("a node kind is required")?;
     let shutdown = ShutdownFlag::from_signals().context("installing signal handlers")?;
-    run_node(&args.kind, &args.opts, shutdown)?;
+    run_node(kind, &args.opts, shutdown)?;
     Ok(0)
 }

@@ -1,9 +1,12 @@
 //! The `cardiotwin` command line. `main.rs` only calls [`main_with_args`]; every subcommand
 //! is a function here that tests can call.
 
+mod bag;
 mod bench_bus;
 mod commands;
+mod introspect;
 mod launch;
+mod param;
 
 use clap::{Parser, Subcommand};
 
@@ -25,8 +28,12 @@ pub enum Command {
     Demo(launch::DemoArgs),
     /// Start every node of a launch file as its own process and supervise the session.
     Launch(launch::LaunchArgs),
-    /// Run one node in this process (the launcher starts nodes this way).
+    /// Run one node in this process (the launcher starts nodes this way), or `node list`: the
+    /// nodes on the bus with their state.
     Node(launch::NodeArgs),
+    /// Look at topics: `topic list`, `topic echo <topic>`, `topic hz <topic>`.
+    #[command(subcommand)]
+    Topic(introspect::TopicCommand),
     /// Benchmarks that print figures (they measure; they assert nothing).
     #[command(subcommand)]
     Bench(commands::BenchCommand),
@@ -34,6 +41,15 @@ pub enum Command {
     Cell(commands::CellArgs),
     /// Delineate a twelve-lead ECG from a CSV file and diagnose ST elevation.
     Delineate(commands::DelineateArgs),
+    /// Inspect, repair and replay recorded session bags (MCAP): `bag info`, `bag repair`,
+    /// `bag replay`.
+    #[command(subcommand)]
+    Bag(bag::BagCommand),
+    /// Build or import a heart, print what it is, and export it to VTK for ParaView.
+    Anatomy(commands::AnatomyArgs),
+    /// Read and change the parameters of running nodes.
+    #[command(subcommand)]
+    Param(param::ParamCommand),
 }
 
 /// Parses `args` and runs the command; returns the process exit status.
@@ -77,8 +93,12 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Demo(a) => launch::demo(&a),
         Command::Launch(a) => launch::launch(&a),
         Command::Node(a) => launch::node(&a),
+        Command::Topic(t) => introspect::topic_command(&t),
         Command::Bench(b) => commands::bench(b),
         Command::Cell(a) => commands::cell(&a),
         Command::Delineate(a) => commands::delineate(&a),
+        Command::Bag(b) => bag::run(b),
+        Command::Anatomy(a) => commands::anatomy(&a),
+        Command::Param(c) => param::run(c),
     }
 }

@@ -305,3 +305,331 @@ fn distributed_launch_serves_an_outside_zenoh_client() {
         );
     }
 }
+
+/// `cardiotwin delineate` on a CSV: the issue's JSON shape, and a malformed file refused with
+/// its row and column.
+#[test]
+fn delineate_reads_a_csv_and_refuses_a_malformed_one() {
+    let bump = |t: f64, c: f64, w: f64| (-((t - c) / w).powi(2)).exp();
+    let mut csv = String::from("t_ms,I,II,V2,V3\n");
+    for i in 0..600 {
+        let t = f64::from(i);
+        let qrs = 1.2 * bump(t, 40.0, 9.0) - 0.3 * bump(t, 58.0, 6.0);
+        let st = 0.3 / (1.0 + (-(t - 62.0) / 2.0).exp()) / (1.0 + ((t - 330.0) / 15.0).exp());
+        let v = qrs + 0.35 * bump(t, 300.0, 40.0);
+        csv.push_str(&format!("{t},{v},{v},{},{}\n", v + st, v + st));
+    }
+    let good = write_temp("beat.csv", &csv);
+    let o = cardiotwin()
+        .arg("delineate")
+        .arg("--csv")
+        .arg(&good)
+        .args(["--sex", "F", "--age", "50", "--json"])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(j["diagnosis"]["st_elevation"], true, "{j}");
+    for key in [
+        "qrs_onset_ms",
+        "qrs_offset_ms",
+        "qrs_duration_ms",
+        "t_peak_ms",
+        "t_end_ms",
+        "tpte_ms",
+        "qt_ms",
+        "st_mv",
+        "t_amplitude_mv",
+        "flags",
+    ] {
+        assert!(j["leads"]["V2"].get(key).is_some(), "V2 lacks {key}: {j}");
+    }
+    let bad = write_temp("bad.csv", "t_ms,I,II\n0,0.1,0.2\n1,0.1,x\n");
+    let o = cardiotwin()
+        .arg("delineate")
+        .arg("--csv")
+        .arg(&bad)
+        .args(["--sex", "M", "--age", "60"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(1));
+    let err = stderr_of(&o);
+    assert!(
+        err.contains("bad.csv") && err.contains("row 3") && err.contains("II"),
+        "{err}"
+    );
+    let o = cardiotwin()
+        .arg("delineate")
+        .arg("--csv")
+        .arg(&good)
+        .args(["--sex", "X", "--age", "60"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(2), "a bad --sex is a usage error");
+}
+
+/// `cardiotwin cell` prints the issue's biomarker keys; `--trace` writes the last beat.
+#[test]
+fn cell_prints_biomarkers_and_writes_the_trace() {
+    let trace = write_temp("ms-trace.csv", "");
+    let o = cardiotwin()
+        .args([
+            "cell", "--model", "ms", "--bcl", "1000", "--beats", "3", "--dt", "0.02", "--json",
+            "--trace",
+        ])
+        .arg(&trace)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    for key in [
+        "apd90_ms",
+        "apd50_ms",
+        "apd40_ms",
+        "rmp_mv",
+        "vpeak_mv",
+        "dvdt_max_v_per_s",
+        "cai_diastolic_nm",
+        "cai_peak_nm",
+    ] {
+        assert!(j[key].is_number(), "{key} missing: {j}");
+    }
+    assert!(
+        j["apd90_ms"].as_f64().unwrap_or(0.0) > j["apd50_ms"].as_f64().unwrap_or(f64::MAX),
+        "{j}"
+    );
+    let csv = std::fs::read_to_string(&trace).expect("trace written");
+    assert!(
+        csv.starts_with("t_ms,v_mv,cai_nm\n") && csv.lines().count() > 1000,
+        "trace too short"
+    );
+    let o = cardiotwin()
+        .args(["cell", "--model", "tt07-epi"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr_of(&o).contains("--model tt07-epi"),
+        "{}",
+        stderr_of(&o)
+    );
+}
+
+/// `cardiotwin bench niederer` prints P1..P9 in the issue's JSON shape (coarse case: fast).
+#[test]
+fn niederer_bench_prints_the_nine_points() {
+    let o = cardiotwin()
+        .args(["bench", "niederer", "--dx", "0.5", "--dt", "0.05", "--json"])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    for p in 1..=9 {
+        assert!(
+            j["points"][format!("P{p}")].is_number(),
+            "P{p} missing: {j}"
+        );
+    }
+    for k in ["cells", "steps", "wall_s", "cell_steps_per_s"] {
+        assert!(j[k].is_number(), "{k} missing: {j}");
+    }
+    let p1 = j["points"]["P1"].as_f64().unwrap_or(f64::NAN);
+    let p8 = j["points"]["P8"].as_f64().unwrap_or(f64::NAN);
+    assert!(
+        p1 < p8,
+        "the far corner activates after the stimulus corner: {j}"
+    );
+}
+
+/// `cardiotwin anatomy`: a parametric heart with an anteroseptal zone, exported to VTK.
+#[test]
+fn anatomy_builds_a_heart_with_a_zone_and_exports_vtk() {
+    let vtk = write_temp("heart.vtk", "");
+    let o = cardiotwin()
+        .args([
+            "anatomy",
+            "--subject",
+            "male",
+            "--spacing-mm",
+            "3",
+            "--zone",
+            "anteroseptal",
+            "--zone-fraction",
+            "0.2",
+            "--json",
+            "--vtk",
+        ])
+        .arg(&vtk)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(j["sex"], "M");
+    let cells = j["cells"].as_f64().unwrap_or(0.0);
+    let zone = j["border_zone_cells"].as_f64().unwrap_or(0.0)
+        + j["infarct_core_cells"].as_f64().unwrap_or(0.0);
+    assert!(
+        (zone / cells - 0.2).abs() < 0.01,
+        "zone fraction {}",
+        zone / cells
+    );
+    let head = std::fs::read(&vtk).expect("vtk written");
+    assert!(
+        head.starts_with(b"# vtk DataFile Version"),
+        "not a legacy VTK file"
+    );
+    let o = cardiotwin()
+        .args(["anatomy", "--subject", "dti004:/nonexistent"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr_of(&o).contains("/nonexistent"), "{}", stderr_of(&o));
+}
+
+/// `cardiotwin param list/set` against a running session: declarations with units and
+/// ranges, an accepted change with when it applies, a refused one with the reason.
+#[test]
+fn param_list_and_set_reach_running_nodes() {
+    let p = write_temp(
+        "params.toml",
+        r#"[session]
+name = "paramtest"
+timeout_s = 90.0
+
+[[node]]
+name = "anatomy"
+kind = "anatomy"
+[node.params]
+spacing_mm = 4.0
+
+[[node]]
+name = "solver"
+kind = "solver"
+role = "task"
+[node.params]
+wait_for = "nobody"
+"#,
+    );
+    let mut launcher = cardiotwin()
+        .arg("launch")
+        .arg(&p)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("launch");
+    let bus = ["--session", "paramtest", "--transport", "iceoryx2"];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let listed = loop {
+        let o = cardiotwin()
+            .args(["param", "list", "--json"])
+            .args(bus)
+            .output()
+            .expect("runs");
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
+        if j.get("anatomy").is_some() && j.get("solver").is_some() {
+            break j;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "nodes never listed: {}",
+            stderr_of(&o)
+        );
+    };
+    let spacing = listed["anatomy"]["params"]
+        .as_array()
+        .and_then(|a| a.iter().find(|d| d["name"] == "spacing_mm"))
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(spacing["value_json"], "4.0");
+    assert_eq!(spacing["unit"], "mm");
+    assert_eq!(spacing["applies_at"], "next_step");
+
+    let o = cardiotwin()
+        .args(["param", "set", "anatomy", "spacing_mm", "99", "--json"])
+        .args(bus)
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(1), "out of range must be refused");
+    let ack: serde_json::Value = serde_json::from_slice(&o.stdout).expect("ack JSON");
+    assert!(
+        ack["reason"]
+            .as_str()
+            .unwrap_or("")
+            .contains("above the maximum 5"),
+        "{ack}"
+    );
+
+    let o = cardiotwin()
+        .args(["param", "set", "anatomy", "subject", "male"])
+        .args(bus)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("accepted, applies at next_step"));
+
+    let o = cardiotwin()
+        .args(["param", "set", "nosuch", "x", "1", "--timeout-s", "1.5"])
+        .args(bus)
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr_of(&o).contains("no node \"nosuch\""),
+        "{}",
+        stderr_of(&o)
+    );
+
+    let _ = Command::new("kill")
+        .args(["-TERM", &launcher.id().to_string()])
+        .status();
+    let status = launcher.wait().expect("launcher exits");
+    assert_eq!(status.code(), Some(130), "interrupted session");
+}
+
+/// A remote solver computes the ECGs itself (`ecg = "inline"`) and ships no Vm fields: the
+/// pipeline without an ecg node still ends in a diagnosis of every electrode set.
+#[test]
+fn solver_with_inline_ecg_feeds_the_diagnosis_without_vm_frames() {
+    let p = write_temp(
+        "inline.toml",
+        r#"[session]
+name = "inlinetest"
+timeout_s = 300.0
+
+[[node]]
+name = "anatomy"
+kind = "anatomy"
+[node.params]
+spacing_mm = 3.0
+
+[[node]]
+name = "electrodes"
+kind = "electrodes"
+[node.params]
+grid = "baseline"
+
+[[node]]
+name = "solver"
+kind = "solver"
+role = "task"
+[node.params]
+ecg = "inline"
+publish_vm = false
+wait_for = "diagnosis"
+bcl_ms = 500.0
+
+[[node]]
+name = "diagnosis"
+kind = "diagnosis"
+role = "task"
+"#,
+    );
+    let o = cardiotwin().arg("launch").arg(&p).output().expect("runs");
+    let err = stderr_of(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("[solver]") && err.contains("lead fields built"),
+        "the solver built the lead fields: {err}"
+    );
+    assert!(err.contains("of 1 electrode placements"), "{err}");
+}

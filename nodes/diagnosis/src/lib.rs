@@ -21,7 +21,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
         ),
         ParamSpec::f64(
             "age_years",
-            f64::NAN.max(-1.0),
+            -1.0,
             "years",
             (Some(-1.0), Some(120.0)),
             AppliesAt::NextBeat,

@@ -1,16 +1,23 @@
 //! The ecg node: turns each Vm frame into twelve-lead ECGs for every electrode set at once,
 //! through one lead-field matrix per anatomy and electrode grid, and streams EcgBlocks.
+//!
+//! [`EcgStream`] is the product itself; the solver node runs the same stream inline (its
+//! `ecg = "inline"` parameter) when shipping whole Vm fields across the network would be
+//! wasteful.
 
 use std::time::Duration;
 
 use cardiotwin_ecg::{EcgScale, ElectrodeSet, LEADS, LeadFieldMatrix};
 use cardiotwin_msgs::{Anatomy, EcgBlock, ElectrodeSets, Header, VmFrame};
 use cardiotwin_runtime::convert::mesh_from_anatomy;
-use cardiotwin_runtime::{AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec};
-use cardiotwin_solver::Conductivity;
+use cardiotwin_runtime::{
+    AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, ParamStore, Publisher,
+};
+use cardiotwin_solver::{Conductivity, VoxelMesh};
 
 pub const KIND: &str = "ecg";
 
+/// The parameters of the ECG product, shared by the ecg node and the solver's inline mode.
 pub fn param_specs() -> Vec<ParamSpec> {
     vec![
         ParamSpec::string(
@@ -32,7 +39,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
             100,
             "samples",
             (Some(1.0), Some(10_000.0)),
-            AppliesAt::NextStep,
+            AppliesAt::Restart,
             "samples per EcgBlock",
         ),
     ]
@@ -57,72 +64,156 @@ fn sets_of(msg: &ElectrodeSets) -> Result<Vec<ElectrodeSet>, NodeError> {
         .collect()
 }
 
-/// Twelve-lead samples buffered as `[set][lead][sample]` until a block is full.
-struct Blocks {
-    sets: usize,
+/// Lead fields of one anatomy and electrode grid, and the twelve-lead samples buffered as
+/// `[set][lead][sample]` until a block is full.
+pub struct EcgStream {
+    matrix: LeadFieldMatrix,
+    set_ids: Vec<u32>,
+    scale_name: &'static str,
+    scale_factor: f64,
+    block_samples: usize,
+    potentials: Vec<f64>,
     samples: Vec<Vec<f32>>,
     t0_ms: f64,
     n: usize,
 }
 
-impl Blocks {
-    fn take(&mut self, header_time_ms: f64) -> (Vec<f32>, f64, usize) {
-        let mut out = Vec::with_capacity(self.sets * 12 * self.n);
-        for row in &mut self.samples {
-            out.append(row);
-        }
-        let r = (out, self.t0_ms, self.n);
-        self.n = 0;
-        self.t0_ms = header_time_ms;
-        r
+impl std::fmt::Debug for EcgStream {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EcgStream")
+            .field("sets", &self.set_ids.len())
+            .field("n", &self.n)
+            .finish()
     }
 }
 
-pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
+impl EcgStream {
+    /// Builds the lead fields (the expensive part: once per anatomy and grid).
+    pub fn new(
+        mesh: &VoxelMesh,
+        sets: &ElectrodeSets,
+        params: &ParamStore,
+    ) -> Result<Self, NodeError> {
+        let scale = match params.string("scale").as_str() {
+            "physical" => EcgScale::Physical {
+                sigma_b_s_per_m: params.f64("sigma_b_s_per_m"),
+            },
+            "paper" => EcgScale::PAPER,
+            o => {
+                return Err(NodeError::Input {
+                    what: "parameter scale".into(),
+                    reason: format!("{o:?}: expected physical or paper"),
+                });
+            }
+        };
+        let (scale_name, scale_factor) = match scale {
+            EcgScale::Physical { sigma_b_s_per_m } => ("physical", sigma_b_s_per_m),
+            EcgScale::Empirical { factor } => ("paper-0.0392", factor),
+        };
+        let started = std::time::Instant::now();
+        let matrix =
+            LeadFieldMatrix::build(mesh, &Conductivity::NIEDERER_2011, sets_of(sets)?, scale)
+                .map_err(|e| NodeError::Compute(e.to_string()))?;
+        tracing::info!(
+            sets = sets.sets.len(),
+            cells = mesh.len(),
+            mib = matrix.memory_bytes() / (1 << 20),
+            "lead fields built in {:.2} s",
+            started.elapsed().as_secs_f64()
+        );
+        let n_sets = sets.sets.len();
+        Ok(Self {
+            potentials: vec![0.0; matrix.rows()],
+            matrix,
+            set_ids: sets.sets.iter().map(|s| s.id).collect(),
+            scale_name,
+            scale_factor,
+            block_samples: usize::try_from(params.i64("block_samples")).unwrap_or(100),
+            samples: vec![Vec::new(); n_sets * 12],
+            t0_ms: 0.0,
+            n: 0,
+        })
+    }
+
+    pub fn sets(&self) -> usize {
+        self.set_ids.len()
+    }
+
+    /// Adds one Vm frame (one sample of every lead of every set); returns a block when one
+    /// is full or the frame is the run's last.
+    pub fn push(
+        &mut self,
+        t_ms: f64,
+        vm_mv: &[f32],
+        last: bool,
+    ) -> Result<Option<EcgBlock>, NodeError> {
+        self.matrix
+            .apply(vm_mv, &mut self.potentials)
+            .map_err(|e| NodeError::Compute(e.to_string()))?;
+        let leads = self
+            .matrix
+            .twelve_leads(&self.potentials)
+            .map_err(|e| NodeError::Compute(e.to_string()))?;
+        if self.n == 0 {
+            self.t0_ms = t_ms;
+        }
+        for (s, tl) in leads.iter().enumerate() {
+            for (l, v) in tl.values().iter().enumerate() {
+                self.samples[s * 12 + l].push(*v as f32);
+            }
+        }
+        self.n += 1;
+        if self.n < self.block_samples && !last {
+            return Ok(None);
+        }
+        let mut out = Vec::with_capacity(self.samples.len() * self.n);
+        for row in &mut self.samples {
+            out.append(row);
+        }
+        let n = std::mem::take(&mut self.n);
+        Ok(Some(EcgBlock {
+            header: Header {
+                sim_time_ms: self.t0_ms,
+                ..Header::default()
+            },
+            sample_rate_hz: 1000.0,
+            t0_ms: self.t0_ms,
+            n_samples: u32::try_from(n).unwrap_or(u32::MAX),
+            unit: "mV".into(),
+            scale: self.scale_name.into(),
+            scale_factor: self.scale_factor,
+            leads: LEADS.iter().map(|l| l.name().to_string()).collect(),
+            electrode_set_ids: self.set_ids.clone(),
+            final_block: last,
+            samples: out,
+        }))
+    }
+}
+
+/// Waits for the anatomy and the electrode sets and builds the stream over them.
+pub fn stream_for_session(
+    ctx: &mut NodeContext,
+) -> Result<Option<(EcgStream, Publisher<EcgBlock>)>, NodeError> {
     let mut anatomy_sub = ctx.bus.subscriber::<Anatomy>()?;
     let mut sets_sub = ctx.bus.subscriber::<ElectrodeSets>()?;
-    let mut vm_sub = ctx.bus.subscriber::<VmFrame>()?;
-    let mut ecg_pub = ctx.bus.publisher::<EcgBlock>()?;
+    let ecg_pub = ctx.bus.publisher::<EcgBlock>()?;
     let Some(anatomy) = ctx.wait_latched(&mut anatomy_sub)? else {
-        return Ok(());
+        return Ok(None);
     };
-    let Some(sets_msg) = ctx.wait_latched(&mut sets_sub)? else {
-        return Ok(());
+    let Some(sets) = ctx.wait_latched(&mut sets_sub)? else {
+        return Ok(None);
     };
     let mesh = mesh_from_anatomy(&anatomy).map_err(|e| NodeError::Input {
         what: "anatomy".into(),
         reason: e.to_string(),
     })?;
-    let scale = match ctx.params.string("scale").as_str() {
-        "physical" => EcgScale::Physical {
-            sigma_b_s_per_m: ctx.params.f64("sigma_b_s_per_m"),
-        },
-        "paper" => EcgScale::PAPER,
-        o => {
-            return Err(NodeError::Input {
-                what: "parameter scale".into(),
-                reason: format!("{o:?}: expected physical or paper"),
-            });
-        }
-    };
-    let started = std::time::Instant::now();
-    let matrix = LeadFieldMatrix::build(
-        &mesh,
-        &Conductivity::NIEDERER_2011,
-        sets_of(&sets_msg)?,
-        scale,
-    )
-    .map_err(|e| NodeError::Compute(e.to_string()))?;
-    tracing::info!(
-        sets = sets_msg.sets.len(),
-        cells = mesh.len(),
-        mib = matrix.memory_bytes() / (1 << 20),
-        "lead fields built in {:.2} s",
-        started.elapsed().as_secs_f64()
-    );
-    let (scale_name, factor) = match scale {
-        EcgScale::Physical { sigma_b_s_per_m } => ("physical", sigma_b_s_per_m),
-        EcgScale::Empirical { factor } => ("paper-0.0392", factor),
+    Ok(Some((EcgStream::new(&mesh, &sets, &ctx.params)?, ecg_pub)))
+}
+
+pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
+    let mut vm_sub = ctx.bus.subscriber::<VmFrame>()?;
+    let Some((mut stream, mut ecg_pub)) = stream_for_session(ctx)? else {
+        return Ok(());
     };
     ctx.report(
         NodeState::Running,
@@ -131,63 +222,25 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             ..NodeProgress::default()
         },
     )?;
-    let n_sets = sets_msg.sets.len();
-    let mut potentials = vec![0.0f64; matrix.rows()];
-    let mut blocks = Blocks {
-        sets: n_sets,
-        samples: vec![Vec::new(); n_sets * 12],
-        t0_ms: 0.0,
-        n: 0,
-    };
-    let block_samples = usize::try_from(ctx.params.i64("block_samples")).unwrap_or(100);
     let mut frames = 0u64;
     while !ctx.should_stop() {
         let got = vm_sub.recv_vm_with(Duration::from_millis(200), &mut |frame| {
-            let vm = frame.vm_mv();
-            let r = matrix
-                .apply(&vm, &mut potentials)
-                .and_then(|()| matrix.twelve_leads(&potentials));
+            let r = stream.push(frame.header.sim_time_ms, &frame.vm_mv(), frame.final_frame);
             (r, frame.header.sim_time_ms, frame.final_frame)
         })?;
-        let Some((leads, t_ms, last)) = got else {
+        let Some((block, t_ms, last)) = got else {
             ctx.tick(NodeProgress::default, Duration::from_secs(1))?;
             continue;
         };
-        let leads = leads.map_err(|e| NodeError::Compute(e.to_string()))?;
-        if blocks.n == 0 {
-            blocks.t0_ms = t_ms;
+        if let Some(mut b) = block? {
+            ecg_pub.publish(&mut b)?;
         }
-        for (s, tl) in leads.iter().enumerate() {
-            for (l, v) in tl.values().iter().enumerate() {
-                blocks.samples[s * 12 + l].push(*v as f32);
-            }
-        }
-        blocks.n += 1;
         frames += 1;
-        if blocks.n >= block_samples || last {
-            let (samples, t0, n) = blocks.take(t_ms);
-            let mut msg = EcgBlock {
-                header: Header {
-                    sim_time_ms: t0,
-                    ..Header::default()
-                },
-                sample_rate_hz: 1000.0,
-                t0_ms: t0,
-                n_samples: u32::try_from(n).unwrap_or(u32::MAX),
-                unit: "mV".into(),
-                scale: scale_name.into(),
-                scale_factor: factor,
-                leads: LEADS.iter().map(|l| l.name().to_string()).collect(),
-                electrode_set_ids: sets_msg.sets.iter().map(|s| s.id).collect(),
-                final_block: last,
-                samples,
-            };
-            ecg_pub.publish(&mut msg)?;
-        }
         if last {
             tracing::info!(
                 frames,
-                "last frame: ECGs of {n_sets} electrode sets streamed"
+                "last frame: ECGs of {} electrode sets streamed",
+                stream.sets()
             );
             ctx.report(
                 NodeState::Done,

@@ -1,8 +1,11 @@
 //! The electrodes node: places the ten electrodes relative to the heart it receives and
-//! publishes every electrode set of the study (baseline and the 42 transforms), latched.
+//! publishes every electrode set (the study's baseline and 42 transforms, or a custom grid),
+//! latched; a new anatomy or a change of grid republishes them.
+
+use std::time::Duration;
 
 use cardiotwin_anatomy::electrodes::ElectrodeSet as Placement;
-use cardiotwin_anatomy::{CardiacOrientation, Electrode};
+use cardiotwin_anatomy::{AnatomyError, CardiacOrientation, Electrode, Transform};
 use cardiotwin_msgs::{Anatomy, ElectrodeSet, ElectrodeSets, Header};
 use cardiotwin_runtime::{AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec};
 
@@ -14,16 +17,65 @@ pub const V6_OFFSET_MM: [f64; 3] = [116.0, 31.0, -7.0];
 pub const RL_OFFSET_MM: [f64; 3] = [-170.0, -50.0, -207.0];
 
 pub fn param_specs() -> Vec<ParamSpec> {
-    vec![ParamSpec::string(
-        "grid",
-        "study",
-        AppliesAt::Restart,
-        "study (baseline + the 42 transforms) or baseline",
-    )]
+    vec![
+        ParamSpec::string(
+            "grid",
+            "study",
+            AppliesAt::NextStep,
+            "study (baseline + the 42 transforms), baseline, or custom (the transforms parameter)",
+        ),
+        ParamSpec::string(
+            "transforms",
+            "[]",
+            AppliesAt::NextStep,
+            "custom grid as JSON: [{\"name\": .., \"translation_mm\": [x, y, z], \"spin_deg\": .., \"verticality_deg\": .., \"tilt_deg\": ..}, ..]",
+        ),
+    ]
 }
 
-/// The electrode sets for an anatomy.
-pub fn electrode_sets(anatomy: &Anatomy, grid: &str) -> Result<ElectrodeSets, NodeError> {
+/// One transform of a custom grid, as the `transforms` parameter spells it.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CustomTransform {
+    name: String,
+    #[serde(default)]
+    translation_mm: [f64; 3],
+    #[serde(default)]
+    spin_deg: f64,
+    #[serde(default)]
+    verticality_deg: f64,
+    #[serde(default)]
+    tilt_deg: f64,
+}
+
+fn custom_transforms(json: &str) -> Result<Vec<Transform>, NodeError> {
+    let bad = |reason: String| NodeError::Input {
+        what: "parameter transforms".into(),
+        reason,
+    };
+    let list: Vec<CustomTransform> = serde_json::from_str(json).map_err(|e| bad(e.to_string()))?;
+    list.iter()
+        .enumerate()
+        .map(|(i, t)| {
+            Transform::custom(
+                &t.name,
+                t.translation_mm,
+                t.spin_deg,
+                t.verticality_deg,
+                t.tilt_deg,
+            )
+            .map_err(|e| bad(format!("[{i}] {:?}: {e}", t.name)))
+        })
+        .collect()
+}
+
+/// The electrode sets for an anatomy: `grid` is study, baseline or custom (then
+/// `transforms_json` lists the transforms).
+pub fn electrode_sets(
+    anatomy: &Anatomy,
+    grid: &str,
+    transforms_json: &str,
+) -> Result<ElectrodeSets, NodeError> {
     let baseline = if anatomy.electrodes_mm.len() == 30 {
         let mut p = [[0.0; 3]; 10];
         for (i, c) in anatomy.electrodes_mm.chunks_exact(3).enumerate() {
@@ -42,18 +94,24 @@ pub fn electrode_sets(anatomy: &Anatomy, grid: &str) -> Result<ElectrodeSets, No
         });
     };
     let [spin, vert, tilt] = anatomy.orientation_deg;
+    let orientation = CardiacOrientation::from_angles(spin, vert, tilt);
+    let transform_err = |e: AnatomyError| NodeError::Compute(format!("electrode transforms: {e}"));
     let placements = match grid {
         "study" => baseline
-            .study_grid(
-                anatomy.centre_mm,
-                &CardiacOrientation::from_angles(spin, vert, tilt),
-            )
-            .map_err(|e| NodeError::Compute(format!("electrode transforms: {e}")))?,
+            .study_grid(anatomy.centre_mm, &orientation)
+            .map_err(transform_err)?,
         "baseline" => vec![baseline],
+        "custom" => baseline
+            .grid(
+                &custom_transforms(transforms_json)?,
+                anatomy.centre_mm,
+                &orientation,
+            )
+            .map_err(transform_err)?,
         other => {
             return Err(NodeError::Input {
                 what: "parameter grid".into(),
-                reason: format!("{other:?}: expected study or baseline"),
+                reason: format!("{other:?}: expected study, baseline or custom"),
             });
         }
     };
@@ -78,22 +136,40 @@ pub fn electrode_sets(anatomy: &Anatomy, grid: &str) -> Result<ElectrodeSets, No
     })
 }
 
+/// Publishes the electrode sets of the latest anatomy; a new anatomy or an accepted change of
+/// the grid republishes them.
 pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let mut anatomy_sub = ctx.bus.subscriber::<Anatomy>()?;
     let mut publisher = ctx.bus.publisher::<ElectrodeSets>()?;
-    let Some(anatomy) = ctx.wait_latched(&mut anatomy_sub)? else {
+    let Some(mut anatomy) = ctx.wait_latched(&mut anatomy_sub)? else {
         return Ok(());
     };
-    let mut sets = electrode_sets(&anatomy, &ctx.params.string("grid"))?;
-    tracing::info!(subject = %anatomy.subject_id, sets = sets.sets.len(), "placed the electrodes");
-    publisher.publish(&mut sets)?;
-    ctx.report(
-        NodeState::Running,
-        NodeProgress {
-            progress: 1.0,
-            message: format!("{} electrode sets", sets.sets.len()),
-            ..NodeProgress::default()
-        },
-    )?;
-    ctx.serve_until_shutdown(&mut [&mut publisher])
+    let mut dirty = true;
+    while !ctx.should_stop() {
+        if dirty {
+            let mut sets = electrode_sets(
+                &anatomy,
+                &ctx.params.string("grid"),
+                &ctx.params.string("transforms"),
+            )?;
+            tracing::info!(subject = %anatomy.subject_id, sets = sets.sets.len(), "placed the electrodes");
+            publisher.publish(&mut sets)?;
+            let progress = NodeProgress {
+                progress: 1.0,
+                message: format!("{} electrode sets", sets.sets.len()),
+                ..NodeProgress::default()
+            };
+            ctx.report(NodeState::Running, progress)?;
+            dirty = false;
+        }
+        publisher.serve_late_joiners()?;
+        if let Some(a) = anatomy_sub.recv(Duration::from_millis(50))? {
+            anatomy = a;
+            dirty = true;
+        }
+        dirty |= !ctx
+            .tick(NodeProgress::default, Duration::from_secs(2))?
+            .is_empty();
+    }
+    Ok(())
 }

@@ -264,9 +264,10 @@ impl NodeContext {
         }
         let mut accepted = Vec::new();
         while let Some(change) = self.changes.recv(Duration::ZERO)? {
+            let repeat = self.params.is_repeat(&change);
             if let Some(mut ack) = self.params.apply(&change) {
                 tracing::info!(param = %change.name, accepted = ack.accepted, "parameter change {}", ack.reason);
-                if ack.accepted {
+                if ack.accepted && !repeat {
                     accepted.push(change.name.clone());
                 }
                 self.acks.publish(&mut ack)?;

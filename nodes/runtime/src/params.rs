@@ -188,6 +188,9 @@ pub struct ParamStore {
     node: String,
     specs: Vec<ParamSpec>,
     values: BTreeMap<&'static str, Value>,
+    /// Answers to the latest requests: a control node resends a change until it hears back,
+    /// and a repeated request id gets the same answer without being applied twice.
+    answered: std::collections::VecDeque<ParamAck>,
 }
 
 impl ParamStore {
@@ -197,6 +200,7 @@ impl ParamStore {
             node: node.to_string(),
             specs,
             values,
+            answered: Default::default(),
         }
     }
 
@@ -265,9 +269,25 @@ impl ParamStore {
     }
 
     /// Handles a ParamChange addressed to this node; `None` when it is for another node.
+    /// Whether this request was already answered (a control node's resend).
+    pub fn is_repeat(&self, change: &ParamChange) -> bool {
+        self.answered.iter().any(|a| {
+            a.request_id == change.request_id
+                && a.name == change.name
+                && a.node == change.target_node
+        })
+    }
+
     pub fn apply(&mut self, change: &ParamChange) -> Option<ParamAck> {
         if change.target_node != self.node {
             return None;
+        }
+        if let Some(done) = self
+            .answered
+            .iter()
+            .find(|a| a.request_id == change.request_id && a.name == change.name)
+        {
+            return Some(done.clone());
         }
         let parsed: Result<Value, String> =
             serde_json::from_str(&change.value_json).map_err(|e| format!("value is not JSON: {e}"));
@@ -276,7 +296,7 @@ impl ParamStore {
             .spec(&change.name)
             .map(|s| s.applies_at.as_str())
             .unwrap_or("");
-        Some(ParamAck {
+        let ack = ParamAck {
             header: Header::default(),
             request_id: change.request_id,
             node: self.node.clone(),
@@ -284,7 +304,12 @@ impl ParamStore {
             accepted: result.is_ok(),
             applies_at: applies.to_string(),
             reason: result.err().unwrap_or_default(),
-        })
+        };
+        if self.answered.len() == 64 {
+            self.answered.pop_front();
+        }
+        self.answered.push_back(ack.clone());
+        Some(ack)
     }
 
     /// The declaration message (latched on the `params` topic).

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use cardiotwin_msgs::{ActivationMap, Anatomy, Header, VmFrame};
 use cardiotwin_runtime::convert::mesh_from_anatomy;
 use cardiotwin_runtime::{AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec};
-use cardiotwin_solver::monodomain::{CellModelKind, MonodomainConfig, Simulation};
+use cardiotwin_solver::monodomain::{CellModelKind, MonodomainConfig, Simulation, TissueStage};
 use cardiotwin_solver::stimulus::Stimulus;
 
 pub const KIND: &str = "solver";
@@ -16,7 +16,13 @@ const STIMULUS_UA_PER_CM3: f64 = 50_000.0;
 const STIMULUS_MS: f64 = 2.0;
 
 pub fn param_specs() -> Vec<ParamSpec> {
-    vec![
+    let mut specs = vec![
+        ParamSpec::string(
+            "stage",
+            "healthy",
+            AppliesAt::Restart,
+            "tissue stage: healthy, ischemia (acute, in the anatomy's zone) or infarct (healing scar: border zone and core)",
+        ),
         ParamSpec::string(
             "model",
             "ms",
@@ -69,7 +75,34 @@ pub fn param_specs() -> Vec<ParamSpec> {
             AppliesAt::Restart,
             "worker threads, 0 = all cores",
         ),
-    ]
+        ParamSpec::string(
+            "ecg",
+            "node",
+            AppliesAt::Restart,
+            "node: publish Vm frames for the ecg node; inline: compute the ECGs here and publish EcgBlocks (for a remote solver)",
+        ),
+        ParamSpec::bool(
+            "publish_vm",
+            true,
+            AppliesAt::Restart,
+            "publish Vm frames (turn off with ecg = inline to ship only ECGs)",
+        ),
+    ];
+    // The inline ECG takes the ecg node's own parameters.
+    specs.extend(cardiotwin_node_ecg::param_specs());
+    specs
+}
+
+fn stage(name: &str) -> Result<TissueStage, NodeError> {
+    match name {
+        "healthy" => Ok(TissueStage::Healthy),
+        "ischemia" => Ok(TissueStage::AcuteIschemia),
+        "infarct" => Ok(TissueStage::Infarct),
+        o => Err(NodeError::Input {
+            what: "parameter stage".into(),
+            reason: format!("{o:?}: expected healthy, ischemia or infarct"),
+        }),
+    }
 }
 
 fn model(name: &str) -> Result<CellModelKind, NodeError> {
@@ -148,6 +181,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let config = MonodomainConfig {
         dt_ms: p.f64("dt_ms"),
         threads: usize::try_from(p.i64("threads")).unwrap_or(0),
+        stage: stage(&p.string("stage"))?,
         ..MonodomainConfig::default()
     };
     let kind = model(&p.string("model"))?;
@@ -162,6 +196,20 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let mut sim = Simulation::new(&mesh, kind, config, stimuli)
         .map_err(|e| NodeError::Compute(e.to_string()))?;
     let cells = sim.len();
+    let mut inline = match ctx.params.string("ecg").as_str() {
+        "node" => None,
+        "inline" => match cardiotwin_node_ecg::stream_for_session(ctx)? {
+            Some(s) => Some(s),
+            None => return Ok(()),
+        },
+        o => {
+            return Err(NodeError::Input {
+                what: "parameter ecg".into(),
+                reason: format!("{o:?}: expected node or inline"),
+            });
+        }
+    };
+    let publish_vm = ctx.params.bool("publish_vm");
     let mut vm_pub = ctx.bus.publisher_on::<VmFrame>(
         <VmFrame as cardiotwin_msgs::Message>::TOPIC,
         256 + 4 * cells,
@@ -178,6 +226,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let frames = (total_ms / interval_ms).round() as u64;
     let started = Instant::now();
     let steps_per_frame = (interval_ms / sim.config().dt_ms).round().max(1.0);
+    let mut vm_scratch: Vec<f32> = Vec::new();
     for k in 0..=frames {
         if ctx.should_stop() {
             tracing::warn!("stopped at {:.1} ms of {total_ms} ms", sim.time_ms());
@@ -187,7 +236,16 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         sim.advance_to(t)
             .map_err(|e| NodeError::Compute(e.to_string()))?;
         let beat = ((t / bcl_ms) as u32).min(beats - 1);
-        vm_pub.publish_vm_with(t, beat, k == frames, cells, &mut |out| sim.write_vm_mv(out))?;
+        if publish_vm {
+            vm_pub.publish_vm_with(t, beat, k == frames, cells, &mut |out| sim.write_vm_mv(out))?;
+        }
+        if let Some((stream, ecg_pub)) = inline.as_mut() {
+            vm_scratch.resize(cells, 0.0);
+            sim.write_vm_mv(&mut vm_scratch);
+            if let Some(mut block) = stream.push(t, &vm_scratch, k == frames)? {
+                ecg_pub.publish(&mut block)?;
+            }
+        }
         let beat_end = k > 0 && (((k as f64) * interval_ms) % bcl_ms).abs() < interval_ms * 0.5;
         if beat_end || k == frames {
             let mut m = ActivationMap {

@@ -75,10 +75,13 @@ fn sym_mul(s: &Sym, v: [f64; 3]) -> [f64; 3] {
     ]
 }
 
-/// The per-cell data the lead fields need, checked once per build: the conductivity tensors.
+/// The per-cell data the lead fields need, checked once per build: the conductivity tensors
+/// and the bounding box of the cell centres.
 struct Tissue<'m> {
     mesh: &'m VoxelMesh,
     tensors: Vec<Sym>,
+    /// Lowest and highest cell-centre coordinates, mm.
+    bbox_mm: [[f64; 3]; 2],
 }
 
 impl<'m> Tissue<'m> {
@@ -138,7 +141,19 @@ impl<'m> Tissue<'m> {
                 value: f64::NAN,
             });
         }
-        Ok(Self { mesh, tensors })
+        let mut bbox_mm = [[f64::INFINITY; 3], [f64::NEG_INFINITY; 3]];
+        for c in 0..cells {
+            let x = mesh.centre_mm(c);
+            for a in 0..3 {
+                bbox_mm[0][a] = bbox_mm[0][a].min(x[a]);
+                bbox_mm[1][a] = bbox_mm[1][a].max(x[a]);
+            }
+        }
+        Ok(Self {
+            mesh,
+            tensors,
+            bbox_mm,
+        })
     }
 
     /// The lead-field weights of up to [`ROWS_PER_PASS`] electrodes (see the module docs),
@@ -170,6 +185,19 @@ impl<'m> Tissue<'m> {
             });
         }
         let min_distance_mm = self.mesh.spacing_mm;
+        // No cell centre is nearer than the box of all centres: torso electrodes are usually
+        // well outside it, and this spares a pass over every cell for each of them.
+        let to_box: f64 = (0..3)
+            .map(|a| {
+                (self.bbox_mm[0][a] - e[a])
+                    .max(e[a] - self.bbox_mm[1][a])
+                    .max(0.0)
+                    .powi(2)
+            })
+            .sum();
+        if to_box >= min_distance_mm * min_distance_mm {
+            return Ok(());
+        }
         let (cell, r2) = (0..self.mesh.len())
             .into_par_iter()
             .map(|c| {
@@ -531,7 +559,8 @@ fn allocate(rows: usize, cells: usize) -> Result<Vec<f32>, EcgError> {
     let len = rows.checked_mul(cells).ok_or_else(too_big)?;
     let mut v = Vec::new();
     v.try_reserve_exact(len).map_err(|_| too_big())?;
-    v.resize(len, 0.0);
+    // Zeroed in parallel: at 2 GB the first touch of every page is a visible part of a build.
+    v.par_extend(rayon::iter::repeat_n(0.0, len));
     Ok(v)
 }
 
@@ -1139,6 +1168,22 @@ mod tests {
             LeadFieldMatrix::build(&broken, &cond, vec![ok], scale),
             Err(EcgError::Mesh(_))
         ));
+        // Just outside the box of cell centres but nearer than a spacing to a boundary cell.
+        let edge = (0..mesh.len())
+            .max_by(|&a, &b| mesh.centre_mm(a)[0].total_cmp(&mesh.centre_mm(b)[0]))
+            .unwrap_or_default();
+        let mut grazing = ok;
+        let x = mesh.centre_mm(edge);
+        grazing.positions_mm[Electrode::V5.index()] = [x[0] + 0.6 * mesh.spacing_mm, x[1], x[2]];
+        assert!(matches!(
+            LeadFieldMatrix::build(&mesh, &cond, vec![grazing], scale),
+            Err(EcgError::ElectrodeTooClose {
+                electrode: Electrode::V5,
+                ..
+            })
+        ));
+        grazing.positions_mm[Electrode::V5.index()] = [x[0] + 1.5 * mesh.spacing_mm, x[1], x[2]];
+        assert!(LeadFieldMatrix::build(&mesh, &cond, vec![grazing], scale).is_ok());
         let nan = Conductivity {
             sheet_s_per_m: f64::NAN,
             ..cond

@@ -5,6 +5,7 @@
 //! depolarising. Gates use Rush-Larsen (exact exponential update at frozen voltage), other
 //! states forward Euler.
 
+pub mod fastmath;
 pub mod mitchell_schaeffer;
 pub mod remodelling;
 pub mod table;
@@ -106,6 +107,46 @@ pub trait CellModel: Send + Sync + std::fmt::Debug + Clone + 'static {
     );
     /// Largest dt (ms) at which the model's explicit parts are known to be stable.
     fn max_dt_ms(&self) -> f64;
+
+    /// [`CellModel::step_with`] for one block of up to [`LANES`] cells of the
+    /// structure-of-arrays layout: `v`, `stim`, `param_index` and `iks` hold the block's cells
+    /// (all the same length, at most `LANES`), `block` its states 1.., laid out as
+    /// `block[(s - 1) * LANES + lane]`. Models override it with a version whose loop over
+    /// lanes vectorises; this default steps cell by cell.
+    #[allow(clippy::too_many_arguments)]
+    fn step_block(
+        &self,
+        table: &Self::Table,
+        params: &[Self::Params],
+        param_index: &[u8],
+        iks: &[f32],
+        v: &mut [f64],
+        stim: &[f64],
+        block: &mut [f64],
+        dt_ms: f64,
+    ) {
+        let n = Self::N_STATES;
+        let mut y = [0.0f64; MAX_STATES];
+        for lane in 0..v.len() {
+            y[0] = v[lane];
+            for s in 1..n {
+                y[s] = block[(s - 1) * LANES + lane];
+            }
+            let p = &params[param_index[lane] as usize];
+            self.step_with(
+                table,
+                p,
+                f64::from(iks[lane]),
+                &mut y[..n],
+                stim[lane],
+                dt_ms,
+            );
+            v[lane] = y[0];
+            for s in 1..n {
+                block[(s - 1) * LANES + lane] = y[s];
+            }
+        }
+    }
 }
 
 /// Cells per block of the structure-of-arrays layout.
@@ -166,8 +207,80 @@ impl SoaStates {
     }
 }
 
+/// Read access to one cell's values by index: a plain slice (single-cell paths), or one lane
+/// of a block's lane-major arrays ([`Lane`], [`LaneState`]), so that the same model code
+/// serves both without copying a cell out of its block. With constant indices and inlining,
+/// a lane access is a unit-stride load in the loop over lanes, which then vectorises.
+pub trait CellView {
+    fn at(&self, i: usize) -> f64;
+}
+
+/// Write access to one cell's states.
+pub trait CellViewMut: CellView {
+    fn set(&mut self, i: usize, x: f64);
+}
+
+impl CellView for [f64] {
+    #[inline(always)]
+    fn at(&self, i: usize) -> f64 {
+        self[i]
+    }
+}
+
+impl CellViewMut for [f64] {
+    #[inline(always)]
+    fn set(&mut self, i: usize, x: f64) {
+        self[i] = x;
+    }
+}
+
+/// Lane `l` of lane-major columns `cols[i][l]` (e.g. a block's tabulated voltage terms).
+#[derive(Debug)]
+pub struct Lane<'a, const N: usize> {
+    pub cols: &'a [[f64; LANES]; N],
+    pub l: usize,
+}
+
+impl<const N: usize> CellView for Lane<'_, N> {
+    #[inline(always)]
+    fn at(&self, i: usize) -> f64 {
+        self.cols[i][self.l]
+    }
+}
+
+/// Lane `l` of a block's state: index 0 is `V` (its own array), state `s >= 1` is
+/// `rows[s - 1][l]`, the [`SoaStates`] layout.
+#[derive(Debug)]
+pub struct LaneState<'a, const N: usize> {
+    pub v: &'a mut [f64; LANES],
+    pub rows: &'a mut [[f64; LANES]; N],
+    pub l: usize,
+}
+
+impl<const N: usize> CellView for LaneState<'_, N> {
+    #[inline(always)]
+    fn at(&self, i: usize) -> f64 {
+        if i == 0 {
+            self.v[self.l]
+        } else {
+            self.rows[i - 1][self.l]
+        }
+    }
+}
+
+impl<const N: usize> CellViewMut for LaneState<'_, N> {
+    #[inline(always)]
+    fn set(&mut self, i: usize, x: f64) {
+        if i == 0 {
+            self.v[self.l] = x;
+        } else {
+            self.rows[i - 1][self.l] = x;
+        }
+    }
+}
+
 /// Exact update of a gate `dg/dt = (inf - g) / tau` over `dt` at frozen voltage (Rush-Larsen).
 #[inline(always)]
 pub fn rush_larsen(g: f64, inf: f64, tau_ms: f64, dt_ms: f64) -> f64 {
-    inf + (g - inf) * (-dt_ms / tau_ms).exp()
+    inf + (g - inf) * fastmath::exp(-dt_ms / tau_ms)
 }

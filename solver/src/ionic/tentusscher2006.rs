@@ -10,7 +10,10 @@
 //! The stimulus is carried by potassium (`dK_i/dt` includes it, as in the CellML), so long
 //! pacing conserves charge.
 
-use super::{CellModel, Scenario, remodelling::Remodelling, rush_larsen, table::VoltageTable};
+use super::{
+    CellModel, CellView, CellViewMut, LANES, Lane, LaneState, Scenario, fastmath,
+    remodelling::Remodelling, rush_larsen, table::VoltageTable,
+};
 use crate::mesh::CellType;
 
 pub const TT06_STATE_NAMES: [&str; 19] = [
@@ -137,6 +140,16 @@ fn v_terms(v: f64, out: &mut [f64]) {
     out[29] = 1.0 / (1.0 + ((25.0 - v) / 5.98).exp());
 }
 
+/// Moves the endocardial s-gate pair into the s-gate slot (pair 9) for endocardial cells, so
+/// that the update itself has no per-cell branch.
+#[inline(always)]
+fn select_s_gate(p: &Tt06Params, vt: &mut [f64]) {
+    if p.endo_s_gate {
+        vt[2 * EPI_S_PAIR] = vt[2 * ENDO_S_PAIR];
+        vt[2 * EPI_S_PAIR + 1] = vt[2 * ENDO_S_PAIR + 1];
+    }
+}
+
 /// The table stores decay factors `exp(-dt / tau)` in place of the time constants.
 fn to_decay(vt: &mut [f64], dt_ms: f64) {
     for k in 0..N_PAIRS {
@@ -154,69 +167,90 @@ struct Eval {
     dki: f64,
     fcass_inf: f64,
     fcass_tau: f64,
-    /// R' is linear in itself: dR/dt = k4 - (k2 Ca_ss + k4) R.
+    /// R' is linear in itself: dR/dt = k4 - (k2 Ca_ss + k4) R; `r_rate` is 1 / tau.
     r_inf: f64,
-    r_tau: f64,
+    r_rate: f64,
 }
 
 #[inline(always)]
-fn eval(p: &Tt06Params, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
-    let v = y[0];
-    let (xr1, xr2, xs, m, h, j) = (y[1], y[2], y[3], y[4], y[5], y[6]);
-    let (d, f, f2, fcass, s, r) = (y[7], y[8], y[9], y[10], y[11], y[12]);
-    let (ca_i, ca_sr, ca_ss, r_prime, na_i, k_i) = (y[13], y[14], y[15], y[16], y[17], y[18]);
+fn eval<Y: CellView + ?Sized, W: CellView + ?Sized>(
+    p: &Tt06Params,
+    iks_scale: f64,
+    y: &Y,
+    vt: &W,
+) -> Eval {
+    let v = y.at(0);
+    let (xr1, xr2, xs, m, h, j) = (y.at(1), y.at(2), y.at(3), y.at(4), y.at(5), y.at(6));
+    let (d, f, f2, fcass, s, r) = (y.at(7), y.at(8), y.at(9), y.at(10), y.at(11), y.at(12));
+    let (ca_i, ca_sr, ca_ss, r_prime, na_i, k_i) =
+        (y.at(13), y.at(14), y.at(15), y.at(16), y.at(17), y.at(18));
     let k_o = p.k_o_mm;
 
-    let e_na = RTF * (NA_O / na_i).ln();
-    let e_k = RTF * (k_o / k_i).ln();
-    let e_ks = RTF * ((k_o + P_KNA * NA_O) / (k_i + P_KNA * na_i)).ln();
-    let e_ca = 0.5 * RTF * (CA_O / ca_i).ln();
+    // Inlined ln/exp (fastmath) so that the block loop over cells vectorises.
+    let e_na = RTF * fastmath::ln(NA_O / na_i);
+    let e_k = RTF * fastmath::ln(k_o / k_i);
+    let e_ks = RTF * fastmath::ln((k_o + P_KNA * NA_O) / (k_i + P_KNA * na_i));
+    let e_ca = 0.5 * RTF * fastmath::ln(CA_O / ca_i);
 
     // Currents (uA/uF).
     let i_na = p.g_na * m * m * m * h * j * (v - e_na);
-    let i_cal = p.g_cal * d * f * f2 * fcass * (vt[24] * ca_ss - vt[25] * CA_O);
+    let i_cal = p.g_cal * d * f * f2 * fcass * (vt.at(24) * ca_ss - vt.at(25) * CA_O);
     let i_to = p.g_to * r * s * (v - e_k);
     let i_kr = p.g_kr * (k_o / 5.4).sqrt() * xr1 * xr2 * (v - e_k);
     let i_ks = p.g_ks * iks_scale * xs * xs * (v - e_ks);
-    let a_k1 = 0.1 / (1.0 + (0.06 * (v - e_k - 200.0)).exp());
-    let b_k1 = (3.0 * (0.0002 * (v - e_k + 100.0)).exp() + (0.1 * (v - e_k - 10.0)).exp())
-        / (1.0 + (-0.5 * (v - e_k)).exp());
-    let i_k1 = p.g_k1 * a_k1 / (a_k1 + b_k1) * (v - e_k);
-    let (e_gam, e_gam1) = (vt[26], vt[27]);
+    // Divisions are the costliest vector operations left, so fractions are combined
+    // algebraically where that is exact up to round-off: here a/(a + b) with a = 0.1 / da
+    // and b = nb / db is 0.1 db / (0.1 db + nb da).
+    let da_k1 = 1.0 + fastmath::exp(0.06 * (v - e_k - 200.0));
+    let nb_k1 =
+        3.0 * fastmath::exp(0.0002 * (v - e_k + 100.0)) + fastmath::exp(0.1 * (v - e_k - 10.0));
+    let db_k1 = 1.0 + fastmath::exp(-0.5 * (v - e_k));
+    let x_k1 = 0.1 * db_k1 / (0.1 * db_k1 + nb_k1 * da_k1);
+    let i_k1 = p.g_k1 * x_k1 * (v - e_k);
+    let (e_gam, e_gam1) = (vt.at(26), vt.at(27));
     let i_naca = 1000.0
         * (e_gam * na_i * na_i * na_i * CA_O - e_gam1 * NA_O * NA_O * NA_O * ca_i * 2.5)
         / ((87.5f64.powi(3) + NA_O.powi(3)) * (1.38 + CA_O) * (1.0 + 0.1 * e_gam1));
-    let i_nak = 2.724 * k_o / (k_o + 1.0) * na_i / (na_i + 40.0) * vt[28];
+    let i_nak = 2.724 * k_o / (k_o + 1.0) * na_i / (na_i + 40.0) * vt.at(28);
     let i_pca = 0.1238 * ca_i / (ca_i + 0.0005);
-    let i_pk = 0.0146 * (v - e_k) * vt[29];
+    let i_pk = 0.0146 * (v - e_k) * vt.at(29);
     let i_bna = 0.00029 * (v - e_na);
     let i_bca = p.g_bca * (v - e_ca);
 
     // Calcium handling.
-    let kcasr = 2.5 - 1.5 / (1.0 + (1.5 / ca_sr).powi(2));
-    let k1 = 0.15 / kcasr;
+    // Calcium handling, with nested fractions 1 / (1 + c / x^2) written x^2 / (x^2 + c) and
+    // constant quotients folded into one factor (one division each instead of two).
+    let ca_sr2 = ca_sr * ca_sr;
+    let kcasr = 2.5 - 1.5 * ca_sr2 / (ca_sr2 + 1.5 * 1.5);
     let k2 = 0.045 * kcasr;
-    let o = k1 * ca_ss * ca_ss * r_prime / (0.06 + k1 * ca_ss * ca_ss);
+    // O = k1 Ca_ss^2 R' / (0.06 + k1 Ca_ss^2) with k1 = 0.15 / kcasr.
+    let ca_ss2 = ca_ss * ca_ss;
+    let o = 0.15 * ca_ss2 * r_prime / (0.06 * kcasr + 0.15 * ca_ss2);
     let i_rel = 0.102 * o * (ca_sr - ca_ss);
-    let i_up = 0.006375 / (1.0 + 0.00025f64.powi(2) / (ca_i * ca_i));
+    let ca_i2 = ca_i * ca_i;
+    let i_up = 0.006375 * ca_i2 / (ca_i2 + 0.00025 * 0.00025);
     let i_leak = 0.00036 * (ca_sr - ca_i);
     let i_xfer = 0.0038 * (ca_ss - ca_i);
-    let bufc = 1.0 / (1.0 + 0.2 * 0.001 / (ca_i + 0.001).powi(2));
-    let bufsr = 1.0 / (1.0 + 10.0 * 0.3 / (ca_sr + 0.3).powi(2));
-    let bufss = 1.0 / (1.0 + 0.4 * 0.00025 / (ca_ss + 0.00025).powi(2));
+    let bc = (ca_i + 0.001) * (ca_i + 0.001);
+    let bufc = bc / (bc + 0.2 * 0.001);
+    let bsr = (ca_sr + 0.3) * (ca_sr + 0.3);
+    let bufsr = bsr / (bsr + 10.0 * 0.3);
+    let bss = (ca_ss + 0.00025) * (ca_ss + 0.00025);
+    let bufss = bss / (bss + 0.4 * 0.00025);
     let dcai = bufc
-        * ((i_leak - i_up) * V_SR / V_C + i_xfer
-            - (i_bca + i_pca - 2.0 * i_naca) * CM / (2.0 * V_C * F));
+        * ((i_leak - i_up) * (V_SR / V_C) + i_xfer
+            - (i_bca + i_pca - 2.0 * i_naca) * (CM / (2.0 * V_C * F)));
     let dcasr = bufsr * (i_up - (i_rel + i_leak));
     let dcass =
-        bufss * (-i_cal * CM / (2.0 * V_SS * F) + i_rel * V_SR / V_SS - i_xfer * V_C / V_SS);
-    let dnai = -(i_na + i_bna + 3.0 * i_nak + 3.0 * i_naca) / (V_C * F) * CM;
-    let dki = -(i_k1 + i_to + i_kr + i_ks + i_pk - 2.0 * i_nak) / (V_C * F) * CM;
+        bufss * (-i_cal * (CM / (2.0 * V_SS * F)) + i_rel * (V_SR / V_SS) - i_xfer * (V_C / V_SS));
+    let dnai = -(i_na + i_bna + 3.0 * i_nak + 3.0 * i_naca) * (CM / (V_C * F));
+    let dki = -(i_k1 + i_to + i_kr + i_ks + i_pk - 2.0 * i_nak) * (CM / (V_C * F));
     let dv =
         -(i_k1 + i_to + i_kr + i_ks + i_cal + i_nak + i_na + i_bna + i_naca + i_bca + i_pk + i_pca);
 
-    let cass_ratio = (ca_ss / 0.05).powi(2);
+    let fcass_den = 1.0 / (1.0 + ca_ss2 * (1.0 / (0.05 * 0.05)));
     let rp_rate = k2 * ca_ss + 0.005;
+    let r_tau = 1.0 / rp_rate;
     Eval {
         dv,
         dcai,
@@ -224,38 +258,42 @@ fn eval(p: &Tt06Params, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
         dcass,
         dnai,
         dki,
-        fcass_inf: 0.6 / (1.0 + cass_ratio) + 0.4,
-        fcass_tau: 80.0 / (1.0 + cass_ratio) + 2.0,
-        r_inf: 0.005 / rp_rate,
-        r_tau: 1.0 / rp_rate,
+        fcass_inf: 0.6 * fcass_den + 0.4,
+        fcass_tau: 80.0 * fcass_den + 2.0,
+        r_inf: 0.005 * r_tau,
+        r_rate: rp_rate,
     }
 }
 
 impl TenTusscher2006 {
-    /// Shared update given voltage terms with decay factors (exact or tabulated).
+    /// Shared update given voltage terms with decay factors (exact or tabulated); `vt`'s
+    /// pair 9 must already be this cell's s-gate (see [`select_s_gate`]).
     #[inline(always)]
-    fn advance(p: &Tt06Params, iks_scale: f64, y: &mut [f64], vt: &[f64], stim: f64, dt: f64) {
+    fn advance<Y: CellViewMut + ?Sized, W: CellView + ?Sized>(
+        p: &Tt06Params,
+        iks_scale: f64,
+        y: &mut Y,
+        vt: &W,
+        stim: f64,
+        dt: f64,
+    ) {
         let e = eval(p, iks_scale, y, vt);
-        let s_pair = if p.endo_s_gate {
-            ENDO_S_PAIR
-        } else {
-            EPI_S_PAIR
-        };
         for k in 0..N_PAIRS - 1 {
-            let pair = if k == EPI_S_PAIR { s_pair } else { k };
             let st = PAIR_STATE[k];
-            let (inf, decay) = (vt[2 * pair], vt[2 * pair + 1]);
-            y[st] = inf + (y[st] - inf) * decay;
+            let (inf, decay) = (vt.at(2 * k), vt.at(2 * k + 1));
+            y.set(st, inf + (y.at(st) - inf) * decay);
         }
-        y[10] = rush_larsen(y[10], e.fcass_inf, e.fcass_tau, dt);
-        y[0] += dt * (e.dv + stim);
-        y[13] += dt * e.dcai;
-        y[14] += dt * e.dcasr;
-        y[15] += dt * e.dcass;
-        y[16] = rush_larsen(y[16], e.r_inf, e.r_tau, dt);
-        y[17] += dt * e.dnai;
+        y.set(10, rush_larsen(y.at(10), e.fcass_inf, e.fcass_tau, dt));
+        y.set(0, y.at(0) + dt * (e.dv + stim));
+        y.set(13, y.at(13) + dt * e.dcai);
+        y.set(14, y.at(14) + dt * e.dcasr);
+        y.set(15, y.at(15) + dt * e.dcass);
+        // Rush-Larsen with the rate rather than the time constant (one division fewer).
+        let r16 = e.r_inf + (y.at(16) - e.r_inf) * fastmath::exp(-dt * e.r_rate);
+        y.set(16, r16);
+        y.set(17, y.at(17) + dt * e.dnai);
         // The stimulus current (-stim uA/uF) is carried by K+.
-        y[18] += dt * (e.dki + stim * CM / (V_C * F));
+        y.set(18, y.at(18) + dt * (e.dki + stim * CM / (V_C * F)));
     }
 }
 
@@ -296,7 +334,7 @@ impl CellModel for TenTusscher2006 {
     fn rhs(&self, p: &Tt06Params, iks_scale: f64, y: &[f64], dy: &mut [f64]) {
         let mut vt = [0.0; NV];
         v_terms(y[0], &mut vt);
-        let e = eval(p, iks_scale, y, &vt);
+        let e = eval(p, iks_scale, y, &vt[..]);
         let s_pair = if p.endo_s_gate {
             ENDO_S_PAIR
         } else {
@@ -312,7 +350,7 @@ impl CellModel for TenTusscher2006 {
         dy[13] = e.dcai;
         dy[14] = e.dcasr;
         dy[15] = e.dcass;
-        dy[16] = (e.r_inf - y[16]) / e.r_tau;
+        dy[16] = (e.r_inf - y[16]) * e.r_rate;
         dy[17] = e.dnai;
         dy[18] = e.dki;
     }
@@ -322,7 +360,8 @@ impl CellModel for TenTusscher2006 {
         let mut vt = [0.0; NV];
         v_terms(y[0], &mut vt);
         to_decay(&mut vt, dt_ms);
-        Self::advance(p, iks_scale, y, &vt, stim_mv_per_ms, dt_ms);
+        select_s_gate(p, &mut vt);
+        Self::advance(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
     }
 
     fn table(&self, dt_ms: f64) -> VoltageTable {
@@ -347,7 +386,8 @@ impl CellModel for TenTusscher2006 {
             v_terms(y[0], &mut vt);
             to_decay(&mut vt, dt_ms);
         }
-        Self::advance(p, iks_scale, y, &vt, stim_mv_per_ms, dt_ms);
+        select_s_gate(p, &mut vt);
+        Self::advance(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
     }
 
     fn max_dt_ms(&self) -> f64 {
@@ -355,6 +395,104 @@ impl CellModel for TenTusscher2006 {
         // benchmark's coarsest step.
         0.05
     }
+
+    /// Vectorised over the block's cells: see [`block_step`].
+    #[inline(never)]
+    fn step_block(
+        &self,
+        table: &VoltageTable,
+        params: &[Tt06Params],
+        param_index: &[u8],
+        iks: &[f32],
+        v: &mut [f64],
+        stim: &[f64],
+        block: &mut [f64],
+        dt_ms: f64,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `block_step_avx2` only requires AVX2, which the CPU has (checked just
+            // above); its arguments carry no other obligation.
+            unsafe { block_step_avx2(table, params, param_index, iks, v, stim, block, dt_ms) };
+            return;
+        }
+        block_step(table, params, param_index, iks, v, stim, block, dt_ms);
+    }
+}
+
+/// [`block_step`] compiled with AVX2: four f64 lanes per instruction instead of SSE2's two.
+/// No FMA is enabled, so the results are bit-identical to the SSE2 build (LLVM does not fuse
+/// multiply-adds unasked).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn block_step_avx2(
+    table: &VoltageTable,
+    params: &[Tt06Params],
+    param_index: &[u8],
+    iks: &[f32],
+    v: &mut [f64],
+    stim: &[f64],
+    block: &mut [f64],
+    dt_ms: f64,
+) {
+    block_step(table, params, param_index, iks, v, stim, block, dt_ms);
+}
+
+/// The body of [`CellModel::step_block`]: a scalar pass gathers each cell's table row (and its
+/// parameters) into lane-major scratch, then one straight-line loop over the lanes does the
+/// model arithmetic through [`LaneState`] / [`Lane`] views, which LLVM vectorises (no calls,
+/// no branches, unit-stride access).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn block_step(
+    table: &VoltageTable,
+    params: &[Tt06Params],
+    param_index: &[u8],
+    iks: &[f32],
+    v: &mut [f64],
+    stim: &[f64],
+    block: &mut [f64],
+    dt_ms: f64,
+) {
+    const NS: usize = 19;
+    let n = v.len();
+    // Lanes past `n` (the last, partial block) compute on padding and are not written back.
+    let mut vl = [TT06_INITIAL[0]; LANES];
+    let mut sl = [0.0; LANES];
+    let mut il = [1.0; LANES];
+    let mut pl = [params[0]; LANES];
+    for l in 0..n {
+        vl[l] = v[l];
+        sl[l] = stim[l];
+        il[l] = f64::from(iks[l]);
+        pl[l] = params[param_index[l] as usize];
+    }
+    let mut vt = [[0.0; LANES]; NV];
+    for l in 0..LANES {
+        let mut row = [0.0; NV];
+        if !table.lookup(vl[l], &mut row) {
+            v_terms(vl[l], &mut row);
+            to_decay(&mut row, dt_ms);
+        }
+        select_s_gate(&pl[l], &mut row);
+        for c in 0..NV {
+            vt[c][l] = row[c];
+        }
+    }
+    let (rows, _) = block.as_chunks_mut::<LANES>();
+    let rows: &mut [[f64; LANES]; NS - 1] = (&mut rows[..NS - 1])
+        .try_into()
+        .expect("block holds the model's states");
+    for l in 0..LANES {
+        let mut y = LaneState {
+            v: &mut vl,
+            rows: &mut *rows,
+            l,
+        };
+        TenTusscher2006::advance(&pl[l], il[l], &mut y, &Lane { cols: &vt, l }, sl[l], dt_ms);
+    }
+    v.copy_from_slice(&vl[..n]);
 }
 
 #[cfg(test)]
@@ -382,6 +520,67 @@ mod tests {
             }
             eprintln!("{ty:?}: tabulated vs exact max |dV| {worst:.2e} mV");
             assert!(worst < 0.05, "{ty:?}: max |dV| {worst} mV");
+        }
+    }
+
+    /// The SSE2 and AVX2 builds of the block step agree bit for bit (no FMA either way), and
+    /// the SSE2 one with the per-cell step (the integration test covers the dispatched one).
+    #[test]
+    fn block_step_builds_agree_bitwise() {
+        let m = TenTusscher2006;
+        let dt = 0.02;
+        let table = m.table(dt);
+        let params = [
+            m.params(CellType::Endo, Scenario::Healthy),
+            m.params(CellType::Mid, Scenario::Healthy),
+            m.params(CellType::Epi, Scenario::Ischemia),
+        ];
+        let n = LANES - 3;
+        let idx: Vec<u8> = (0..n).map(|c| (c % 3) as u8).collect();
+        let iks = vec![1.0f32; n];
+        let mut cells = vec![TT06_INITIAL; n];
+        let mut block = vec![0.0; (19 - 1) * LANES];
+        for (c, y) in cells.iter().enumerate() {
+            for s in 1..19 {
+                block[(s - 1) * LANES + c] = y[s];
+            }
+        }
+        let mut v: Vec<f64> = cells.iter().map(|y| y[0]).collect();
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        let (mut v2, mut block2) = (v.clone(), block.clone());
+        for k in 0..3_000 {
+            let stim: Vec<f64> = (0..n)
+                .map(|c| if k / 50 == c { 60.0 } else { 0.0 })
+                .collect();
+            for (c, y) in cells.iter_mut().enumerate() {
+                m.step_with(&table, &params[idx[c] as usize], 1.0, y, stim[c], dt);
+            }
+            block_step(&table, &params, &idx, &iks, &mut v, &stim, &mut block, dt);
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: AVX2 is present (checked above).
+                unsafe {
+                    block_step_avx2(&table, &params, &idx, &iks, &mut v2, &stim, &mut block2, dt)
+                };
+                assert!(v.iter().zip(&v2).all(|(a, b)| a.to_bits() == b.to_bits()));
+                assert!(
+                    block
+                        .iter()
+                        .zip(&block2)
+                        .all(|(a, b)| a.to_bits() == b.to_bits())
+                );
+            }
+        }
+        for (c, y) in cells.iter().enumerate() {
+            assert_eq!(v[c].to_bits(), y[0].to_bits());
+            for s in 1..19 {
+                assert_eq!(
+                    block[(s - 1) * LANES + c].to_bits(),
+                    y[s].to_bits(),
+                    "state {s}"
+                );
+            }
         }
     }
 }

@@ -9,7 +9,10 @@
 //!
 //! The stimulus is carried by potassium (`dki/dt` includes it, as in the CellML).
 
-use super::{CellModel, Scenario, remodelling::Remodelling, rush_larsen, table::VoltageTable};
+use super::{
+    CellModel, CellView, CellViewMut, LANES, Lane, LaneState, Scenario, fastmath,
+    remodelling::Remodelling, rush_larsen, table::VoltageTable,
+};
 use crate::mesh::CellType;
 
 pub const TORORD_STATE_NAMES: [&str; 43] = [
@@ -147,12 +150,14 @@ fn ghk(u: f64, z: f64) -> f64 {
     }
 }
 
+/// The Debye-Hueckel constant `1.82e6 (74 T)^-1.5` (pinned against `powf` by a test).
+const DEBYE_A: f64 = 0.523_819_024_728_204_7;
+
 /// Debye-Hueckel activity coefficient for valence^2 `z2` at ionic strength `i`.
 #[inline(always)]
 fn gamma(z2: f64, i: f64) -> f64 {
-    let const_a = 1.82e6 * (74.0 * T).powf(-1.5);
     let s = i.sqrt();
-    (-const_a * z2 * (s / (1.0 + s) - 0.3 * i)).exp()
+    fastmath::exp(-DEBYE_A * z2 * (s / (1.0 + s) - 0.3 * i))
 }
 
 /// Sodium-calcium exchanger current of one compartment (before its fraction and allo factor).
@@ -195,9 +200,11 @@ fn ncx(hca: f64, hna: f64, na: f64, ca: f64) -> f64 {
     let x2 = k1 * k7 * (k4 + k5) + k4 * k6 * (k1 + k8);
     let x3 = k1 * k3 * (k7 + k6) + k8 * k6 * (k2 + k3);
     let x4 = k2 * k8 * (k4 + k5) + k3 * k5 * (k1 + k8);
-    let sum = x1 + x2 + x3 + x4;
-    let (e1, e2, e3, e4) = (x1 / sum, x2 / sum, x3 / sum, x4 / sum);
-    let allo = 1.0 / (1.0 + (1.5e-4 / ca).powi(2));
+    // One division for the four state fractions; allo = 1 / (1 + (K/ca)^2) as
+    // ca^2 / (ca^2 + K^2) (divisions are the costliest vector operations left).
+    let inv_sum = 1.0 / (x1 + x2 + x3 + x4);
+    let (e1, e2, e3, e4) = (x1 * inv_sum, x2 * inv_sum, x3 * inv_sum, x4 * inv_sum);
+    let allo = ca * ca / (ca * ca + 1.5e-4 * 1.5e-4);
     let j_na = 3.0 * (e4 * k7 - e1 * k8) + e3 * k4pp - e2 * k3pp;
     let j_ca = e2 * k2 - e1 * k1;
     allo * (j_na + 2.0 * j_ca)
@@ -332,31 +339,62 @@ fn to_decay(vt: &mut [f64], dt_ms: f64) {
     }
 }
 
-/// The pair used for gate `k` of this cell type.
+/// Moves the epicardial variants of the Ito inactivation pairs into their base slots for
+/// epicardial cells, so that the update itself has no per-cell branch.
 #[inline(always)]
-fn pair_of(k: usize, epi: bool) -> usize {
-    if epi {
+fn select_epi_pairs(p: &TorordParams, vt: &mut [f64]) {
+    if p.cell_type == CellType::Epi {
         for (base, e) in EPI_PAIRS {
-            if k == base {
-                return e;
-            }
+            vt[2 * base] = vt[2 * e];
+            vt[2 * base + 1] = vt[2 * e + 1];
         }
     }
-    k
 }
 
 #[inline(always)]
-fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
-    let v = y[0];
-    let (camkt, nai, nass, ki, kss, cass, cansr, cajsr, cai) =
-        (y[1], y[2], y[3], y[4], y[5], y[6], y[7], y[8], y[9]);
-    let (m, h, j, hp, jp, ml, hl, hlp) = (y[10], y[11], y[12], y[13], y[14], y[15], y[16], y[17]);
-    let (a, i_f, i_s, ap, i_fp, i_sp) = (y[18], y[19], y[20], y[21], y[22], y[23]);
-    let (d, ff, fs, fcaf, fcas, jca, ffp, fcafp) =
-        (y[24], y[25], y[26], y[27], y[28], y[29], y[30], y[31]);
-    let (nca_ss, nca_i) = (y[32], y[33]);
-    let (c1, c2, c3, ikr_i, ikr_o) = (y[34], y[35], y[36], y[37], y[38]);
-    let (xs1, xs2, jrel_np, jrel_p) = (y[39], y[40], y[41], y[42]);
+fn eval<Y: CellView + ?Sized, W: CellView + ?Sized>(
+    p: &TorordParams,
+    iks_scale: f64,
+    y: &Y,
+    vt: &W,
+) -> Eval {
+    let v = y.at(0);
+    let (camkt, nai, nass, ki, kss, cass, cansr, cajsr, cai) = (
+        y.at(1),
+        y.at(2),
+        y.at(3),
+        y.at(4),
+        y.at(5),
+        y.at(6),
+        y.at(7),
+        y.at(8),
+        y.at(9),
+    );
+    let (m, h, j, hp, jp, ml, hl, hlp) = (
+        y.at(10),
+        y.at(11),
+        y.at(12),
+        y.at(13),
+        y.at(14),
+        y.at(15),
+        y.at(16),
+        y.at(17),
+    );
+    let (a, i_f, i_s, ap, i_fp, i_sp) =
+        (y.at(18), y.at(19), y.at(20), y.at(21), y.at(22), y.at(23));
+    let (d, ff, fs, fcaf, fcas, jca, ffp, fcafp) = (
+        y.at(24),
+        y.at(25),
+        y.at(26),
+        y.at(27),
+        y.at(28),
+        y.at(29),
+        y.at(30),
+        y.at(31),
+    );
+    let (nca_ss, nca_i) = (y.at(32), y.at(33));
+    let (c1, c2, c3, ikr_i, ikr_o) = (y.at(34), y.at(35), y.at(36), y.at(37), y.at(38));
+    let (xs1, xs2, jrel_np, jrel_p) = (y.at(39), y.at(40), y.at(41), y.at(42));
     let ko = p.ko_mm;
 
     // CaMKII.
@@ -365,9 +403,10 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
     let d_camkt = p.a_camk * camkb * (camkb + camkt) - 0.00068 * camkt;
     let fp = 1.0 / (1.0 + 0.15 / camka);
 
-    let e_na = RTF * (NAO / nai).ln();
-    let e_k = RTF * (ko / ki).ln();
-    let e_ks = RTF * ((ko + 0.01833 * NAO) / (ki + 0.01833 * nai)).ln();
+    // Inlined ln/exp (fastmath) so that the block loop over cells vectorises.
+    let e_na = RTF * fastmath::ln(NAO / nai);
+    let e_k = RTF * fastmath::ln(ko / ki);
+    let e_ks = RTF * fastmath::ln((ko + 0.01833 * NAO) / (ki + 0.01833 * nai));
     let e_cl = p.e_cl_mv;
 
     // INa.
@@ -377,7 +416,7 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
     let i_nal = p.g_nal * (v - e_na) * ml * ((1.0 - fp) * hl + fp * hlp);
 
     // Ito.
-    let aif = vt[C_AIF];
+    let aif = vt.at(C_AIF);
     let ais = 1.0 - aif;
     let ii = aif * i_f + ais * i_s;
     let ip = aif * i_fp + ais * i_sp;
@@ -385,7 +424,7 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
 
     // ICaL and its Na, K components.
     let f = 0.6 * ff + 0.4 * fs;
-    let afcaf = vt[C_AFCAF];
+    let afcaf = vt.at(C_AFCAF);
     let afcas = 1.0 - afcaf;
     let fca = afcaf * fcaf + afcas * fcas;
     let fpl = 0.6 * ffp + 0.4 * fs;
@@ -393,12 +432,12 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
     let km2n = jca;
     let anca_ss = 1.0 / (500.0 / km2n + (1.0 + 0.002 / cass).powi(4));
     let anca_i = 1.0 / (500.0 / km2n + (1.0 + 0.002 / cai).powi(4));
-    let ionic_i = 0.5 * (nai + ki + CLI + 4.0 * cai) / 1000.0;
-    let ionic_ss = 0.5 * (nass + kss + CLI + 4.0 * cass) / 1000.0;
+    let ionic_i = 0.5 * (nai + ki + CLI + 4.0 * cai) * 1e-3;
+    let ionic_ss = 0.5 * (nass + kss + CLI + 4.0 * cass) * 1e-3;
     // Valence-2 coefficients are the valence-1 ones to the 4th power (z^2 in the exponent).
     let (g_1i, g_1o, g_1ss) = (gamma(1.0, ionic_i), p.gamma_1o, gamma(1.0, ionic_ss));
     let (g_cai, g_cao, g_cass) = (g_1i.powi(4), p.gamma_cao, g_1ss.powi(4));
-    let (e1u, e2u, ghk1, ghk2) = (vt[C_E1U], vt[C_E2U], vt[C_GHK1], vt[C_GHK2]);
+    let (e1u, e2u, ghk1, ghk2) = (vt.at(C_E1U), vt.at(C_E2U), vt.at(C_GHK1), vt.at(C_GHK2));
     let phi_cal_ss = ghk2 * (g_cass * cass * e2u - g_cao * CAO);
     let phi_cal_i = ghk2 * (g_cai * cai * e2u - g_cao * CAO);
     let phi_cana_ss = ghk1 * (g_1ss * nass * e1u - g_1o * NAO);
@@ -429,7 +468,16 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
         beta_i,
         alpha_c2_to_i,
         beta_i_to_c2,
-    ] = [0, 1, 2, 3, 4, 5, 6, 7].map(|k| vt[C_IKR + k]);
+    ] = [
+        vt.at(C_IKR),
+        vt.at(C_IKR + 1),
+        vt.at(C_IKR + 2),
+        vt.at(C_IKR + 3),
+        vt.at(C_IKR + 4),
+        vt.at(C_IKR + 5),
+        vt.at(C_IKR + 6),
+        vt.at(C_IKR + 7),
+    ];
     let (alpha_1, beta_1) = (0.154375, 0.1911);
     let d_c3 = beta * c2 - alpha * c3;
     let d_c2 = alpha * c3 + beta_1 * c1 - (beta + alpha_1) * c2;
@@ -441,21 +489,25 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
     let i_kr = p.g_kr * sqrt_ko * ikr_o * (v - e_k);
 
     // IKs.
-    let ks_ca = 1.0 + 0.6 / (1.0 + (3.8e-5 / cai).powf(1.4));
+    // x^1.4 as exp(1.4 ln x): within a few ulp of powf, and inlinable.
+    let ks_ca = 1.0 + 0.6 / (1.0 + fastmath::exp(1.4 * fastmath::ln(3.8e-5 / cai)));
     let i_ks = p.g_ks * iks_scale * ks_ca * xs1 * xs2 * (v - e_ks);
 
     // IK1.
-    let ak1 = 4.094 / (1.0 + (0.1217 * (v - e_k - 49.934)).exp());
-    let bk1 = (15.72 * (0.0674 * (v - e_k - 3.257)).exp() + (0.0618 * (v - e_k - 594.31)).exp())
-        / (1.0 + (-0.1629 * (v - e_k + 14.207)).exp());
-    let i_k1 = p.g_k1 * sqrt_ko * ak1 / (ak1 + bk1) * (v - e_k);
+    // ak1 / (ak1 + bk1) with ak1 = 4.094 / da and bk1 = nb / db, as one division.
+    let da_k1 = 1.0 + fastmath::exp(0.1217 * (v - e_k - 49.934));
+    let nb_k1 = 15.72 * fastmath::exp(0.0674 * (v - e_k - 3.257))
+        + fastmath::exp(0.0618 * (v - e_k - 594.31));
+    let db_k1 = 1.0 + fastmath::exp(-0.1629 * (v - e_k + 14.207));
+    let x_k1 = 4.094 * db_k1 / (4.094 * db_k1 + nb_k1 * da_k1);
+    let i_k1 = p.g_k1 * sqrt_ko * x_k1 * (v - e_k);
 
     // INaCa.
-    let inaca_i = 0.65 * p.g_ncx * ncx(vt[C_HCA], vt[C_HNA], nai, cai);
-    let inaca_ss = 0.35 * p.g_ncx * ncx(vt[C_HCA], vt[C_HNA], nass, cass);
+    let inaca_i = 0.65 * p.g_ncx * ncx(vt.at(C_HCA), vt.at(C_HNA), nai, cai);
+    let inaca_ss = 0.35 * p.g_ncx * ncx(vt.at(C_HCA), vt.at(C_HNA), nass, cass);
 
     // INaK.
-    let (knai, knao) = (vt[C_KNAI], vt[C_KNAO]);
+    let (knai, knao) = (vt.at(C_KNAI), vt.at(C_KNAO));
     let (kki, kko, mgadp, mgatp, kmgatp, h_ion) = (0.5, 0.3582, 0.05, 9.8, 1.698e-7, 1e-7);
     let pp = 4.2 / (1.0 + h_ion / 1.698e-7 + nai / 224.0 + ki / 292.0);
     let den_i = (1.0 + nai / knai).powi(3) + (1.0 + ki / kki).powi(2) - 1.0;
@@ -473,12 +525,13 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
     let x3 = a2 * a3 * a4 + b3 * b2 * b1 + b2 * b1 * a4 + a3 * a4 * b1;
     let x4 = b4 * b3 * b2 + a3 * a4 * a1 + b2 * a4 * a1 + b3 * b2 * a1;
     let xs = x1 + x2 + x3 + x4;
-    let j_nak_na = 3.0 * (x1 / xs * a3 - x2 / xs * b3);
-    let j_nak_k = 2.0 * (x4 / xs * b1 - x3 / xs * a1);
+    let inv_xs = 1.0 / xs;
+    let j_nak_na = 3.0 * (x1 * inv_xs * a3 - x2 * inv_xs * b3);
+    let j_nak_k = 2.0 * (x4 * inv_xs * b1 - x3 * inv_xs * a1);
     let i_nak = p.p_nak * (j_nak_na + j_nak_k);
 
     // Background, pump, chloride and KATP currents.
-    let i_kb = p.g_kb * vt[C_XKB] * (v - e_k);
+    let i_kb = p.g_kb * vt.at(C_XKB) * (v - e_k);
     let i_nab = 1.9239e-9 * ghk1 * (nai * e1u - NAO);
     let i_cab = p.p_cab * ghk2 * (g_cai * cai * e2u - g_cao * CAO);
     let i_pca = 0.0005 * cai / (0.0005 + cai);
@@ -489,44 +542,57 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
     // Calcium release and uptake.
     let bt = 4.75;
     let btp = 1.25 * bt;
-    let release_gate = 1.0 / (1.0 + (1.7 / cajsr).powi(8));
+    let cajsr8 = cajsr.powi(8);
+    let release_gate = cajsr8 / (cajsr8 + 1.7f64.powi(8));
     let jrel_inf = -0.5 * bt * ical_ss * release_gate * p.jrel_scale;
     let jrel_infp = -0.5 * btp * ical_ss * release_gate * p.jrel_scale;
-    let tau_rel = (bt / (1.0 + 0.0123 / cajsr)).max(0.001);
-    let tau_relp = (btp / (1.0 + 0.0123 / cajsr)).max(0.001) * p.tau_relp_scale;
+    // bt / (1 + K / cajsr) = bt cajsr / (cajsr + K), shared by both time constants.
+    let jsr_sat = cajsr / (cajsr + 0.0123);
+    let tau_rel = (bt * jsr_sat).max(0.001);
+    let tau_relp = (btp * jsr_sat).max(0.001) * p.tau_relp_scale;
     let jrel = 1.5378 * ((1.0 - fp) * jrel_np + fp * jrel_p);
     let jupnp = p.up_scale * 0.005425 * cai / (cai + 0.00092);
     let jupp = p.up_scale * 2.75 * 0.005425 * cai / (cai + 0.00092 - 0.00017);
-    let jleak = 0.0048825 * cansr / 15.0;
+    let jleak = cansr * (0.0048825 / 15.0);
     let jup = (1.0 - fp) * jupnp + fp * jupp - jleak;
-    let jtr = (cansr - cajsr) / 60.0;
-    let jdiff = (cass - cai) / 0.2;
-    let jdiff_na = (nass - nai) / 2.0;
-    let jdiff_k = (kss - ki) / 2.0;
+    // Constant quotients as one precomputed factor each (here and below).
+    let jtr = (cansr - cajsr) * (1.0 / 60.0);
+    let jdiff = (cass - cai) * (1.0 / 0.2);
+    let jdiff_na = (nass - nai) * 0.5;
+    let jdiff_k = (kss - ki) * 0.5;
 
     // Concentrations.
-    let d_nai = -(i_na + i_nal + 3.0 * inaca_i + icana_i + 3.0 * i_nak + i_nab) * ACAP / (F * VMYO)
-        + jdiff_na * VSS / VMYO;
-    let d_nass = -(icana_ss + 3.0 * inaca_ss) * ACAP / (F * VSS) - jdiff_na;
-    let d_ki = -(i_to + i_kr + i_ks + i_k1 + i_kb + i_katp - 2.0 * i_nak + icak_i) * ACAP
-        / (F * VMYO)
-        + jdiff_k * VSS / VMYO;
-    let d_kss = -icak_ss * ACAP / (F * VSS) - jdiff_k;
-    let bcai = 1.0
-        / (1.0
-            + p.cmdn_max * 0.00238 / (0.00238 + cai).powi(2)
-            + 0.07 * 0.0005 / (0.0005 + cai).powi(2));
+    let d_nai = -(i_na + i_nal + 3.0 * inaca_i + icana_i + 3.0 * i_nak + i_nab)
+        * (ACAP / (F * VMYO))
+        + jdiff_na * (VSS / VMYO);
+    let d_nass = -(icana_ss + 3.0 * inaca_ss) * (ACAP / (F * VSS)) - jdiff_na;
+    let d_ki = -(i_to + i_kr + i_ks + i_k1 + i_kb + i_katp - 2.0 * i_nak + icak_i)
+        * (ACAP / (F * VMYO))
+        + jdiff_k * (VSS / VMYO);
+    let d_kss = -icak_ss * (ACAP / (F * VSS)) - jdiff_k;
+    // Buffering factors 1 / (1 + a / X + b / Y) as X Y / (X Y + a Y + b X).
+    let buffer = |a: f64, x: f64, b: f64, y: f64| x * y / (x * y + a * y + b * x);
+    let bcai = buffer(
+        p.cmdn_max * 0.00238,
+        (0.00238 + cai).powi(2),
+        0.07 * 0.0005,
+        (0.0005 + cai).powi(2),
+    );
     let d_cai = bcai
-        * (-(ical_i + i_pca + i_cab - 2.0 * inaca_i) * ACAP / (2.0 * F * VMYO) - jup * VNSR / VMYO
-            + jdiff * VSS / VMYO);
-    let bcass = 1.0
-        / (1.0
-            + 0.047 * 0.00087 / (0.00087 + cass).powi(2)
-            + 1.124 * 0.0087 / (0.0087 + cass).powi(2));
-    let d_cass =
-        bcass * (-(ical_ss - 2.0 * inaca_ss) * ACAP / (2.0 * F * VSS) + jrel * VJSR / VSS - jdiff);
-    let d_cansr = jup - jtr * VJSR / VNSR;
-    let bcajsr = 1.0 / (1.0 + 10.0 * 0.8 / (0.8 + cajsr).powi(2));
+        * (-(ical_i + i_pca + i_cab - 2.0 * inaca_i) * (ACAP / (2.0 * F * VMYO))
+            - jup * (VNSR / VMYO)
+            + jdiff * (VSS / VMYO));
+    let bcass = buffer(
+        0.047 * 0.00087,
+        (0.00087 + cass).powi(2),
+        1.124 * 0.0087,
+        (0.0087 + cass).powi(2),
+    );
+    let d_cass = bcass
+        * (-(ical_ss - 2.0 * inaca_ss) * (ACAP / (2.0 * F * VSS)) + jrel * (VJSR / VSS) - jdiff);
+    let d_cansr = jup - jtr * (VJSR / VNSR);
+    let bjsr = (0.8 + cajsr).powi(2);
+    let bcajsr = bjsr / (bjsr + 10.0 * 0.8);
     let d_cajsr = bcajsr * (jtr - jrel);
     let d_v = -(i_na
         + i_nal
@@ -566,25 +632,38 @@ fn eval(p: &TorordParams, iks_scale: f64, y: &[f64], vt: &[f64]) -> Eval {
     }
 }
 
-/// One step given voltage terms with decay factors (exact or tabulated).
+/// One step given voltage terms with decay factors (exact or tabulated), the cell type's
+/// pairs already selected ([`select_epi_pairs`]).
 #[inline(always)]
-fn advance(p: &TorordParams, iks_scale: f64, y: &mut [f64], vt: &[f64], stim: f64, dt: f64) {
+fn advance<Y: CellViewMut + ?Sized, W: CellView + ?Sized>(
+    p: &TorordParams,
+    iks_scale: f64,
+    y: &mut Y,
+    vt: &W,
+    stim: f64,
+    dt: f64,
+) {
     let e = eval(p, iks_scale, y, vt);
-    let epi = p.cell_type == CellType::Epi;
-    for (k, &s) in PAIR_STATE.iter().enumerate() {
-        let q = pair_of(k, epi);
-        let (inf, decay) = (vt[2 * q], vt[2 * q + 1]);
-        y[s] = inf + (y[s] - inf) * decay;
+    // Written out with constant indices (the lists are PAIR_STATE, RL_CA and EULER, checked
+    // in `gate_lists_match_the_unrolled_update`): a loop over the index arrays is not always
+    // unrolled, and any loop left inside stops the vectorisation of the loop over a block's
+    // cells.
+    macro_rules! each {
+        ($($k:literal => $s:literal),*; $f:expr) => { $($f($k, $s);)* };
     }
-    for (k, &s) in RL_CA.iter().enumerate() {
-        y[s] = rush_larsen(y[s], e.inf[k], e.tau[k], dt);
-    }
-    for (k, &s) in EULER.iter().enumerate() {
-        y[s] += dt * e.d[k];
-    }
-    y[0] += dt * stim;
+    each!(0 => 10, 1 => 11, 2 => 12, 3 => 13, 4 => 14, 5 => 15, 6 => 16, 7 => 17, 8 => 18, 9 => 19, 10 => 20, 11 => 21, 12 => 22, 13 => 23, 14 => 24, 15 => 25, 16 => 26, 17 => 27, 18 => 28, 19 => 29, 20 => 30, 21 => 31, 22 => 39, 23 => 40; |k: usize, s: usize| {
+        let (inf, decay) = (vt.at(2 * k), vt.at(2 * k + 1));
+        y.set(s, inf + (y.at(s) - inf) * decay);
+    });
+    each!(0 => 32, 1 => 33, 2 => 41, 3 => 42; |k: usize, s: usize| {
+        y.set(s, rush_larsen(y.at(s), e.inf[k], e.tau[k], dt));
+    });
+    each!(0 => 0, 1 => 1, 2 => 2, 3 => 3, 4 => 4, 5 => 5, 6 => 6, 7 => 7, 8 => 8, 9 => 9, 10 => 34, 11 => 35, 12 => 36, 13 => 37, 14 => 38; |k: usize, s: usize| {
+        y.set(s, y.at(s) + dt * e.d[k]);
+    });
+    y.set(0, y.at(0) + dt * stim);
     // The stimulus current (-stim uA/uF) is carried by K+.
-    y[4] += dt * stim * ACAP / (F * VMYO);
+    y.set(4, y.at(4) + dt * stim * ACAP / (F * VMYO));
 }
 
 impl CellModel for ToRORd {
@@ -650,11 +729,10 @@ impl CellModel for ToRORd {
     fn rhs(&self, p: &TorordParams, iks_scale: f64, y: &[f64], dy: &mut [f64]) {
         let mut vt = [0.0; NV];
         v_terms(y[0], &mut vt);
-        let e = eval(p, iks_scale, y, &vt);
-        let epi = p.cell_type == CellType::Epi;
+        select_epi_pairs(p, &mut vt);
+        let e = eval(p, iks_scale, y, &vt[..]);
         for (k, &s) in PAIR_STATE.iter().enumerate() {
-            let q = pair_of(k, epi);
-            dy[s] = (vt[2 * q] - y[s]) / vt[2 * q + 1];
+            dy[s] = (vt[2 * k] - y[s]) / vt[2 * k + 1];
         }
         for (k, &s) in RL_CA.iter().enumerate() {
             dy[s] = (e.inf[k] - y[s]) / e.tau[k];
@@ -676,7 +754,8 @@ impl CellModel for ToRORd {
         let mut vt = [0.0; NV];
         v_terms(y[0], &mut vt);
         to_decay(&mut vt, dt_ms);
-        advance(p, iks_scale, y, &vt, stim_mv_per_ms, dt_ms);
+        select_epi_pairs(p, &mut vt);
+        advance(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
     }
 
     fn table(&self, dt_ms: f64) -> VoltageTable {
@@ -701,7 +780,8 @@ impl CellModel for ToRORd {
             v_terms(y[0], &mut vt);
             to_decay(&mut vt, dt_ms);
         }
-        advance(p, iks_scale, y, &vt, stim_mv_per_ms, dt_ms);
+        select_epi_pairs(p, &mut vt);
+        advance(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
     }
 
     fn max_dt_ms(&self) -> f64 {
@@ -709,11 +789,129 @@ impl CellModel for ToRORd {
         // IKr chain.
         0.05
     }
+
+    /// Vectorised over the block's cells: see [`block_step`].
+    #[inline(never)]
+    fn step_block(
+        &self,
+        table: &VoltageTable,
+        params: &[TorordParams],
+        param_index: &[u8],
+        iks: &[f32],
+        v: &mut [f64],
+        stim: &[f64],
+        block: &mut [f64],
+        dt_ms: f64,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `block_step_avx2` only requires AVX2, which the CPU has (checked just
+            // above); its arguments carry no other obligation.
+            unsafe { block_step_avx2(table, params, param_index, iks, v, stim, block, dt_ms) };
+            return;
+        }
+        block_step(table, params, param_index, iks, v, stim, block, dt_ms);
+    }
+}
+
+/// [`block_step`] compiled with AVX2: four f64 lanes per instruction instead of SSE2's two.
+/// No FMA is enabled, so the results are bit-identical to the SSE2 build (LLVM does not fuse
+/// multiply-adds unasked).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn block_step_avx2(
+    table: &VoltageTable,
+    params: &[TorordParams],
+    param_index: &[u8],
+    iks: &[f32],
+    v: &mut [f64],
+    stim: &[f64],
+    block: &mut [f64],
+    dt_ms: f64,
+) {
+    block_step(table, params, param_index, iks, v, stim, block, dt_ms);
+}
+
+/// The body of [`CellModel::step_block`]: a scalar pass gathers each cell's table row (and its
+/// parameters) into lane-major scratch, then one straight-line loop over the lanes does the
+/// model arithmetic through [`LaneState`] / [`Lane`] views, which LLVM vectorises (no calls,
+/// no branches, unit-stride access).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn block_step(
+    table: &VoltageTable,
+    params: &[TorordParams],
+    param_index: &[u8],
+    iks: &[f32],
+    v: &mut [f64],
+    stim: &[f64],
+    block: &mut [f64],
+    dt_ms: f64,
+) {
+    const NS: usize = 43;
+    let n = v.len();
+    // Lanes past `n` (the last, partial block) compute on padding and are not written back.
+    let mut vl = [TORORD_INITIAL_ENDO[0]; LANES];
+    let mut sl = [0.0; LANES];
+    let mut il = [1.0; LANES];
+    let mut pl = [params[0]; LANES];
+    for l in 0..n {
+        vl[l] = v[l];
+        sl[l] = stim[l];
+        il[l] = f64::from(iks[l]);
+        pl[l] = params[param_index[l] as usize];
+    }
+    let mut vt = [[0.0; LANES]; NV];
+    for l in 0..LANES {
+        let mut row = [0.0; NV];
+        if !table.lookup(vl[l], &mut row) {
+            v_terms(vl[l], &mut row);
+            to_decay(&mut row, dt_ms);
+        }
+        select_epi_pairs(&pl[l], &mut row);
+        for c in 0..NV {
+            vt[c][l] = row[c];
+        }
+    }
+    let (rows, _) = block.as_chunks_mut::<LANES>();
+    let rows: &mut [[f64; LANES]; NS - 1] = (&mut rows[..NS - 1])
+        .try_into()
+        .expect("block holds the model's states");
+    for l in 0..LANES {
+        let mut y = LaneState {
+            v: &mut vl,
+            rows: &mut *rows,
+            l,
+        };
+        advance(&pl[l], il[l], &mut y, &Lane { cols: &vt, l }, sl[l], dt_ms);
+    }
+    v.copy_from_slice(&vl[..n]);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gate_lists_match_the_unrolled_update() {
+        let src = include_str!("torord.rs");
+        let list = |a: &[usize]| {
+            a.iter()
+                .enumerate()
+                .map(|(k, s)| format!("{k} => {s}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        for a in [&PAIR_STATE[..], &RL_CA[..], &EULER[..]] {
+            assert!(src.contains(&format!("each!({};", list(a))), "{a:?}");
+        }
+    }
+
+    #[test]
+    fn debye_constant_is_the_formula() {
+        assert_eq!(DEBYE_A, 1.82e6 * (74.0 * T).powf(-1.5));
+    }
 
     /// The tabulated step (tissue) follows the exact step (single cell) through an action
     /// potential for every cell type: V within 0.05 mV.
@@ -736,6 +934,67 @@ mod tests {
             }
             eprintln!("{ty:?}: tabulated vs exact max |dV| {worst:.2e} mV");
             assert!(worst < 0.05, "{ty:?}: max |dV| {worst} mV");
+        }
+    }
+
+    /// The SSE2 and AVX2 builds of the block step agree bit for bit (no FMA either way), and
+    /// the SSE2 one with the per-cell step (the integration test covers the dispatched one).
+    #[test]
+    fn block_step_builds_agree_bitwise() {
+        let m = ToRORd;
+        let dt = 0.02;
+        let table = m.table(dt);
+        let params = [
+            m.params(CellType::Endo, Scenario::Healthy),
+            m.params(CellType::Mid, Scenario::Healthy),
+            m.params(CellType::Epi, Scenario::Ischemia),
+        ];
+        let n = LANES - 3;
+        let idx: Vec<u8> = (0..n).map(|c| (c % 3) as u8).collect();
+        let iks = vec![1.0f32; n];
+        let mut cells = vec![TORORD_INITIAL_EPI; n];
+        let mut block = vec![0.0; (43 - 1) * LANES];
+        for (c, y) in cells.iter().enumerate() {
+            for s in 1..43 {
+                block[(s - 1) * LANES + c] = y[s];
+            }
+        }
+        let mut v: Vec<f64> = cells.iter().map(|y| y[0]).collect();
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        let (mut v2, mut block2) = (v.clone(), block.clone());
+        for k in 0..3_000 {
+            let stim: Vec<f64> = (0..n)
+                .map(|c| if k / 50 == c { 60.0 } else { 0.0 })
+                .collect();
+            for (c, y) in cells.iter_mut().enumerate() {
+                m.step_with(&table, &params[idx[c] as usize], 1.0, y, stim[c], dt);
+            }
+            block_step(&table, &params, &idx, &iks, &mut v, &stim, &mut block, dt);
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: AVX2 is present (checked above).
+                unsafe {
+                    block_step_avx2(&table, &params, &idx, &iks, &mut v2, &stim, &mut block2, dt)
+                };
+                assert!(v.iter().zip(&v2).all(|(a, b)| a.to_bits() == b.to_bits()));
+                assert!(
+                    block
+                        .iter()
+                        .zip(&block2)
+                        .all(|(a, b)| a.to_bits() == b.to_bits())
+                );
+            }
+        }
+        for (c, y) in cells.iter().enumerate() {
+            assert_eq!(v[c].to_bits(), y[0].to_bits());
+            for s in 1..43 {
+                assert_eq!(
+                    block[(s - 1) * LANES + c].to_bits(),
+                    y[s].to_bits(),
+                    "state {s}"
+                );
+            }
         }
     }
 }

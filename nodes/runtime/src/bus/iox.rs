@@ -71,7 +71,7 @@ impl IceoryxTransport {
             .enable_safe_overflow(!topic.qos.lossless)
             // Every node publishes status and params; few publish the large topics.
             .max_publishers(if topic.qos.large { 2 } else { 16 })
-            .max_subscribers(if topic.qos.large { 4 } else { 16 })
+            .max_subscribers(if topic.qos.large { 8 } else { 16 })
             .max_nodes(32)
             .open_or_create()
             .map_err(|e| {
@@ -111,6 +111,7 @@ impl Transport for IceoryxTransport {
             .initial_max_slice_len(topic.payload_hint.max(256))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .backpressure_strategy(strategy)
+            .set_backpressure_handler(wait_for_slow_subscriber)
             .max_loaned_samples(2)
             .create()
             .map_err(|e| err("create publisher", &topic.key, format!("{e:?}")))?;
@@ -143,6 +144,27 @@ impl Transport for IceoryxTransport {
             _services: (pubsub, event),
         }))
     }
+}
+
+/// How long a lossless publisher waits for a subscriber that stopped reading before it
+/// reports the subscriber as stuck rather than hang.
+pub const STUCK_SUBSCRIBER: Duration = Duration::from_secs(60);
+
+/// A full subscriber queue on a lossless topic: yield the core (the reader may share it),
+/// then sleep briefly; give up with an error after [`STUCK_SUBSCRIBER`].
+fn wait_for_slow_subscriber(
+    info: &iceoryx2::port::BackpressureInfo,
+) -> iceoryx2::port::BackpressureAction {
+    use iceoryx2::port::BackpressureAction;
+    if info.elapsed_time > STUCK_SUBSCRIBER {
+        return BackpressureAction::DiscardDataAndFail;
+    }
+    if info.retries < 64 {
+        std::thread::yield_now();
+    } else {
+        std::thread::sleep(Duration::from_micros(50));
+    }
+    BackpressureAction::Retry
 }
 
 struct IoxPublisher {

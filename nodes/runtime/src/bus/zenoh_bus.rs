@@ -46,7 +46,7 @@ impl std::str::FromStr for ZenohMode {
 }
 
 /// How a node joins Zenoh. Endpoints are explicit; multicast scouting is always off.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ZenohConfig {
     #[serde(default)]
@@ -66,6 +66,19 @@ pub struct ZenohConfig {
 
 fn default_gossip() -> bool {
     true
+}
+
+impl Default for ZenohConfig {
+    /// A peer that listens nowhere and connects nowhere, gossip on, multicast off.
+    fn default() -> Self {
+        Self {
+            mode: ZenohMode::Peer,
+            listen: vec![],
+            connect: vec![],
+            config_file: None,
+            gossip: true,
+        }
+    }
 }
 
 impl ZenohConfig {

@@ -1,0 +1,1617 @@
+//! Looking inside a running twin from a terminal: `cardiotwin node list`, `cardiotwin topic
+//! list`, `cardiotwin topic echo` and `cardiotwin topic hz`, on iceoryx2 and on Zenoh alike.
+//!
+//! Nothing here needs the nodes' cooperation beyond what every node already does: each
+//! publishes NodeStatus on `status` and its parameters (latched) on `params-<node>`, and every
+//! payload starts with its schema id. On iceoryx2 the service list (names
+//! `cardiotwin/<session>/<topic>`) and the node list (names `<session>-<node>`, alive or
+//! dead) come from iceoryx2 itself; on Zenoh what exists is what arrives under
+//! `cardiotwin/**` within the window, plus what the latched topics' queryables answer.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
+use std::io::Write;
+use std::sync::Arc;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use cardiotwin_msgs::vm_frame::VmFrameView;
+use cardiotwin_msgs::{
+    ActivationMap, Anatomy, Cdr, Diagnosis, EcgBlock, ElectrodeSets, Header, Message, NodeStatus,
+    ParamAck, ParamChange, Params, Qos, SweepCommand, VmFrame, peek_schema,
+};
+use cardiotwin_runtime::bus::{IceoryxTransport, RawSubscriber, Transport, ZenohTransport};
+use cardiotwin_runtime::{Bus, ShutdownFlag, TransportKind, ZenohConfig, ZenohMode};
+use serde::Serialize;
+use serde_json::{Value, json};
+use zenoh::Wait;
+
+/// The Zenoh endpoint tried when none is given: where `launch_configs/distributed.toml`'s
+/// anatomy node listens.
+const DEFAULT_ZENOH_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+
+/// Arrays longer than this are summarised (`{"len", "min", "max", "first"}`) unless `--full`.
+const SUMMARY_THRESHOLD: usize = 16;
+/// How many leading elements a summary keeps.
+const SUMMARY_FIRST: usize = 8;
+/// Nodes publish NodeStatus at least every 2 s while running; a node seen some other way
+/// (iceoryx2 liveliness, its latched parameters) is waited for this much longer.
+const STATUS_GRACE: Duration = Duration::from_millis(2500);
+
+/// Where to look: the transport, the session and, on Zenoh, how to reach it.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusArgs {
+    /// The session to look at (a launch file's session name unless the launcher was given
+    /// another; `cardiotwin node list` shows the sessions there are). Without it: every
+    /// cardiotwin session found.
+    #[arg(long, value_name = "SESSION")]
+    pub session: Option<String>,
+    /// iceoryx2 (this host's shared memory: found through iceoryx2's service and node lists)
+    /// or zenoh (the network: found through what arrives under `cardiotwin/**`).
+    #[arg(long, default_value = "iceoryx2", value_name = "TRANSPORT")]
+    pub transport: TransportKind,
+    /// Zenoh endpoint of a node of the session (repeatable). Default: tcp/127.0.0.1:7447, where
+    /// the anatomy node of launch_configs/distributed.toml listens.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub zenoh_connect: Vec<String>,
+    /// Zenoh mode of this tool: client (default: routed through the peer it connects to),
+    /// peer or router.
+    #[arg(long, default_value = "client", value_name = "MODE")]
+    pub zenoh_mode: ZenohMode,
+    /// Zenoh endpoint for this tool to listen on (repeatable; default: nowhere).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub zenoh_listen: Vec<String>,
+    /// Zenoh JSON5 config file applied before the flags above (multicast scouting stays off).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<std::path::PathBuf>,
+}
+
+impl BusArgs {
+    fn where_(&self) -> String {
+        match &self.session {
+            Some(s) => format!("{} (session {s})", self.transport),
+            None => format!("{} (any session)", self.transport),
+        }
+    }
+
+    fn zenoh(&self) -> ZenohConfig {
+        let connect = if self.zenoh_connect.is_empty() && self.zenoh_config.is_none() {
+            vec![DEFAULT_ZENOH_ENDPOINT.to_string()]
+        } else {
+            self.zenoh_connect.clone()
+        };
+        ZenohConfig {
+            mode: self.zenoh_mode,
+            listen: self.zenoh_listen.clone(),
+            connect,
+            config_file: self.zenoh_config.clone(),
+            gossip: true,
+        }
+    }
+
+    fn check(&self) -> anyhow::Result<()> {
+        if let Some(s) = &self.session {
+            cardiotwin_runtime::bus::check_name(s).context("--session")?;
+        }
+        if self.transport == TransportKind::Inproc {
+            anyhow::bail!(
+                "--transport inproc lives inside one process and cannot be looked into from \
+                 another: use iceoryx2 or zenoh"
+            );
+        }
+        Ok(())
+    }
+}
+
+/// `cardiotwin node list`.
+#[derive(Debug, clap::Subcommand)]
+pub enum NodeCommand {
+    /// List the nodes on the bus: session, name, kind, host, pid, state, progress, when each
+    /// was last heard from and (iceoryx2) whether its process is alive.
+    ///
+    /// Listens to every node's NodeStatus (published at each state change and every 0.5-2 s
+    /// while running) for --wait-s; a node known otherwise (iceoryx2 liveliness, its latched
+    /// parameters) but not yet heard from is waited for up to 2.5 s longer.
+    ///
+    /// Examples:
+    ///   cardiotwin node list
+    ///   cardiotwin node list --session demo --json
+    ///   cardiotwin node list --transport zenoh --zenoh-connect tcp/127.0.0.1:7447
+    #[command(verbatim_doc_comment)]
+    List(NodeListArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct NodeListArgs {
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Every session found (the default when --session is not given).
+    #[arg(long, conflicts_with = "session")]
+    pub all: bool,
+    /// How long to listen for NodeStatus, seconds.
+    #[arg(long, default_value_t = 1.5, value_name = "S")]
+    pub wait_s: f64,
+    /// Print a JSON object (`transport`, `sessions`, `nodes`) on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `cardiotwin topic list|echo|hz`.
+#[derive(Debug, clap::Subcommand)]
+pub enum TopicCommand {
+    /// List the topics with their schema, publishers and last message.
+    ///
+    /// iceoryx2: the services named cardiotwin/<session>/<topic>, with publisher and
+    /// subscriber counts, and the schema and age of what arrives within --wait-s (a latched
+    /// topic's last message arrives at once). Zenoh: what arrives under cardiotwin/** within
+    /// --wait-s, plus what the latched topics' queryables answer.
+    ///
+    /// Examples:
+    ///   cardiotwin topic list
+    ///   cardiotwin topic list --session demo --json
+    #[command(verbatim_doc_comment)]
+    List(TopicListArgs),
+    /// Print the messages of a topic, decoded: a readable summary, or JSON lines with --json.
+    ///
+    /// Arrays of more than 16 elements are summarised as {"len", "min", "max", "first"}
+    /// unless --full. VmFrames are read in place (in shared memory on iceoryx2). Payloads
+    /// that do not decode are reported on stderr and skipped. Exits 0 after --count messages
+    /// (or at Ctrl-C), 1 when nothing arrived within --timeout-s.
+    ///
+    /// Examples:
+    ///   cardiotwin topic echo anatomy --count 1
+    ///   cardiotwin topic echo status --json | jq .state
+    ///   cardiotwin topic echo diagnosis --transport zenoh --json --count 43
+    #[command(verbatim_doc_comment)]
+    Echo(EchoArgs),
+    /// Measure a topic's rate: messages and bytes per second over a sliding window, printed
+    /// every second.
+    ///
+    /// Stops after --count messages, after --duration-s, or at Ctrl-C; --json prints a final
+    /// summary on stdout (the per-second lines then go to stderr). Exits 1 when nothing
+    /// arrived within --timeout-s.
+    ///
+    /// Examples:
+    ///   cardiotwin topic hz vm
+    ///   cardiotwin topic hz status --duration-s 5 --json
+    #[command(verbatim_doc_comment)]
+    Hz(HzArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TopicListArgs {
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// How long to listen, seconds.
+    #[arg(long, default_value_t = 1.5, value_name = "S")]
+    pub wait_s: f64,
+    /// Print a JSON object (`transport`, `topics`) on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EchoArgs {
+    /// The topic: anatomy, electrodes, vm, activation, ecg, diagnosis, status, params-<node>,
+    /// param_change, param_ack, sweep (`cardiotwin topic list` shows what is there).
+    pub topic: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// One JSON object per line (the message with its header) instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+    /// Print arrays in full instead of summarising those of more than 16 elements.
+    #[arg(long)]
+    pub full: bool,
+    /// Exit 0 after this many messages.
+    #[arg(long, value_name = "N")]
+    pub count: Option<u64>,
+    /// Give up (exit 1) when no message arrived within this many seconds.
+    #[arg(long, default_value_t = 10.0, value_name = "S")]
+    pub timeout_s: f64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct HzArgs {
+    /// The topic to measure (`cardiotwin topic list` shows what is there).
+    pub topic: String,
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// The sliding window the printed rates are computed over, seconds.
+    #[arg(long, default_value_t = 5.0, value_name = "S")]
+    pub window_s: f64,
+    /// Stop after this many messages.
+    #[arg(long, value_name = "N")]
+    pub count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "S")]
+    pub duration_s: Option<f64>,
+    /// Give up (exit 1) when no message arrived within this many seconds.
+    #[arg(long, default_value_t = 10.0, value_name = "S")]
+    pub timeout_s: f64,
+    /// Print a final JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn seconds(what: &str, s: f64) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .map_err(|_| anyhow::anyhow!("{what} {s}: expected a non-negative number of seconds"))
+}
+
+/// Writes one line on stdout; `false` once stdout is closed (`| head`), so callers stop.
+fn out(line: &str) -> bool {
+    let mut o = std::io::stdout().lock();
+    writeln!(o, "{line}").and_then(|()| o.flush()).is_ok()
+}
+
+// ---------------------------------------------------------------------------------------
+// What a payload says.
+
+/// The header of any cardiotwin payload (its first field).
+fn header_of(bytes: &[u8]) -> Result<Header, cardiotwin_msgs::DecodeError> {
+    let mut r = cardiotwin_msgs::cdr::CdrReader::new(bytes)?;
+    Header::read_cdr(&mut r)
+}
+
+fn age_s(wall_time_ns: i64) -> f64 {
+    let now = cardiotwin_runtime::bus::wall_time_ns();
+    (now.saturating_sub(wall_time_ns) as f64 / 1e9).max(0.0)
+}
+
+/// Decodes any cardiotwin payload into JSON, arrays summarised unless `full`.
+fn decode_json(bytes: &[u8], full: bool) -> Result<Value, String> {
+    fn via<M: Message>(bytes: &[u8], full: bool) -> Result<Value, String> {
+        let m = M::decode(bytes).map_err(|e| e.to_string())?;
+        let v = serde_json::to_value(&m).map_err(|e| e.to_string())?;
+        Ok(if full { v } else { summarise(v) })
+    }
+    let schema = peek_schema(bytes).map_err(|e| format!("not a cardiotwin payload: {e}"))?;
+    macro_rules! dispatch {
+        ($($t:ty),*) => {
+            $( if schema == <$t>::schema_id() { return via::<$t>(bytes, full); } )*
+        };
+    }
+    if schema == VmFrame::schema_id() {
+        return vm_frame_json(bytes, full);
+    }
+    dispatch!(
+        Anatomy,
+        ElectrodeSets,
+        ActivationMap,
+        EcgBlock,
+        Diagnosis,
+        Params,
+        ParamChange,
+        ParamAck,
+        SweepCommand,
+        NodeStatus
+    );
+    Err(format!(
+        "schema {schema:?} is not one this cardiotwin knows (a newer version?)"
+    ))
+}
+
+/// A VmFrame through its zero-copy view: the Vm array is read where it lies (in shared
+/// memory on iceoryx2) and only its summary is built, unless `full`.
+fn vm_frame_json(bytes: &[u8], full: bool) -> Result<Value, String> {
+    let view = VmFrameView::parse(bytes).map_err(|e| e.to_string())?;
+    let vm = view.vm_mv();
+    let vm_json = if full || vm.len() <= SUMMARY_THRESHOLD {
+        Value::from(vm.iter().map(|&x| f64::from(x)).collect::<Vec<_>>())
+    } else {
+        let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
+        for &x in vm.iter() {
+            let x = f64::from(x);
+            if x.is_finite() {
+                min = min.min(x);
+                max = max.max(x);
+            }
+        }
+        let first: Vec<f64> = vm
+            .iter()
+            .take(SUMMARY_FIRST)
+            .map(|&x| f64::from(x))
+            .collect();
+        let mut s = serde_json::Map::new();
+        s.insert("len".into(), json!(vm.len()));
+        if min.is_finite() {
+            s.insert("min".into(), json!(min));
+            s.insert("max".into(), json!(max));
+        }
+        s.insert("first".into(), json!(first));
+        Value::Object(s)
+    };
+    Ok(json!({
+        "header": serde_json::to_value(&view.header).map_err(|e| e.to_string())?,
+        "beat": view.beat,
+        "final_frame": view.final_frame,
+        "vm_mv": vm_json,
+    }))
+}
+
+/// Replaces every array of more than [`SUMMARY_THRESHOLD`] elements by its length, range
+/// (numbers only) and first elements.
+fn summarise(v: Value) -> Value {
+    match v {
+        Value::Array(a) if a.len() > SUMMARY_THRESHOLD => {
+            let numbers: Vec<f64> = a.iter().filter_map(Value::as_f64).collect();
+            let mut s = serde_json::Map::new();
+            s.insert("len".into(), json!(a.len()));
+            let all_numeric = a.iter().all(|x| x.is_number() || x.is_null());
+            if all_numeric && !numbers.is_empty() {
+                let min = numbers.iter().copied().fold(f64::INFINITY, f64::min);
+                let max = numbers.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                s.insert("min".into(), number(min));
+                s.insert("max".into(), number(max));
+            }
+            let first: Vec<Value> = a.into_iter().take(SUMMARY_FIRST).map(summarise).collect();
+            s.insert("first".into(), Value::Array(first));
+            Value::Object(s)
+        }
+        Value::Array(a) => Value::Array(a.into_iter().map(summarise).collect()),
+        Value::Object(o) => Value::Object(o.into_iter().map(|(k, v)| (k, summarise(v))).collect()),
+        other => other,
+    }
+}
+
+/// Integers stay integers in summaries (cell indices read better that way).
+fn number(x: f64) -> Value {
+    if x.fract() == 0.0 && x.abs() < 9.0e15 {
+        json!(x as i64)
+    } else {
+        json!(x)
+    }
+}
+
+/// The readable form of a decoded message: one line of header, then a line per field.
+fn render(topic: &str, session: &str, index: u64, bytes: usize, msg: &Value) -> String {
+    let mut s = String::new();
+    let h = &msg["header"];
+    s.push_str(&format!(
+        "--- {topic} #{index} (session {session}) {} seq {} sim {} ms from {} ({} bytes, sent {:.1} s ago)\n",
+        h["schema"].as_str().unwrap_or("?"),
+        h["sequence"],
+        h["sim_time_ms"],
+        h["source_node"].as_str().unwrap_or("?"),
+        bytes,
+        h["wall_time_ns"].as_i64().map(age_s).unwrap_or(f64::NAN),
+    ));
+    if let Value::Object(o) = msg {
+        for (k, v) in o {
+            if k != "header" {
+                s.push_str(&format!("  {k}: {v}\n"));
+            }
+        }
+    }
+    s.pop();
+    s
+}
+
+// ---------------------------------------------------------------------------------------
+// iceoryx2: the service and node lists.
+
+type Svc = iceoryx2::prelude::ipc_threadsafe::Service;
+
+/// One cardiotwin publish-subscribe service on this host.
+#[derive(Debug, Clone)]
+struct IoxService {
+    session: String,
+    topic: String,
+    qos: Qos,
+    /// The iceoryx2 nodes attached to the service.
+    node_ids: Vec<String>,
+}
+
+/// One iceoryx2 node on this host.
+#[derive(Debug, Clone)]
+struct IoxNode {
+    id: String,
+    name: String,
+    pid: Option<u32>,
+    liveliness: &'static str,
+}
+
+fn quiet_iceoryx() {
+    static QUIET: std::sync::Once = std::sync::Once::new();
+    QUIET.call_once(|| iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error));
+}
+
+fn split_key(key: &str) -> Option<(&str, &str)> {
+    let rest = key.strip_prefix("cardiotwin/")?;
+    let (session, topic) = rest.split_once('/')?;
+    (!session.is_empty() && !topic.is_empty() && !topic.contains('/')).then_some((session, topic))
+}
+
+fn iox_node_of(state: &iceoryx2::prelude::NodeState<Svc>) -> IoxNode {
+    use iceoryx2::node::NodeView;
+    use iceoryx2::prelude::NodeState;
+    let (liveliness, id, details) = match state {
+        NodeState::Alive(v) => ("alive", v.id().to_string(), v.details().clone()),
+        NodeState::Dead(v) => ("dead", v.id().to_string(), v.details().clone()),
+        NodeState::Inaccessible(id) => ("inaccessible", id.to_string(), None),
+        NodeState::Undefined(id) => ("undefined", id.to_string(), None),
+    };
+    IoxNode {
+        id,
+        name: details
+            .as_ref()
+            .map(|d| d.name().as_str().to_string())
+            .unwrap_or_default(),
+        pid: details
+            .as_ref()
+            .and_then(|d| u32::try_from(d.process_id().value()).ok()),
+        liveliness,
+    }
+}
+
+/// Every cardiotwin publish-subscribe service on this host, optionally of one session.
+fn iox_services(session: Option<&str>) -> anyhow::Result<Vec<IoxService>> {
+    use iceoryx2::prelude::{CallbackProgression, Config, Service};
+    use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
+    quiet_iceoryx();
+    let mut found = Vec::new();
+    Svc::list(Config::global_config(), |d| {
+        if let MessagingPattern::PublishSubscribe(ps) = d.static_details.messaging_pattern()
+            && let Some((s, t)) = split_key(d.static_details.name().as_str())
+            && session.is_none_or(|want| want == s)
+        {
+            found.push(IoxService {
+                session: s.to_string(),
+                topic: t.to_string(),
+                // The bus derives these settings from the message type's QoS (iox.rs).
+                qos: Qos {
+                    latched: ps.history_size() > 0,
+                    lossless: !ps.has_safe_overflow(),
+                    large: ps.subscriber_max_buffer_size() <= 4,
+                },
+                node_ids: d
+                    .dynamic_details
+                    .as_ref()
+                    .map(|dd| dd.nodes.iter().map(|n| iox_node_of(n).id).collect())
+                    .unwrap_or_default(),
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("listing iceoryx2 services: {e}"))?;
+    found.sort_by(|a, b| (&a.session, &a.topic).cmp(&(&b.session, &b.topic)));
+    Ok(found)
+}
+
+/// Every iceoryx2 node on this host, alive or dead.
+fn iox_nodes() -> anyhow::Result<Vec<IoxNode>> {
+    use iceoryx2::prelude::{CallbackProgression, Config, Node};
+    quiet_iceoryx();
+    let mut nodes = Vec::new();
+    Node::<Svc>::list(Config::global_config(), |n| {
+        nodes.push(iox_node_of(&n));
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("listing iceoryx2 nodes: {e}"))?;
+    Ok(nodes)
+}
+
+/// Publisher and subscriber counts of a service (opening it registers this tool's node).
+fn iox_port_counts(
+    node: &iceoryx2::prelude::Node<Svc>,
+    key: &str,
+) -> anyhow::Result<(usize, usize)> {
+    use iceoryx2::prelude::{Alignment, PortFactory, ServiceName};
+    let name = ServiceName::new(key).map_err(|e| anyhow::anyhow!("service name {key}: {e:?}"))?;
+    let align = Alignment::new(8).context("alignment 8")?;
+    let ps = node
+        .service_builder(&name)
+        .publish_subscribe::<[u8]>()
+        .payload_alignment(align)
+        .open()
+        .map_err(|e| anyhow::anyhow!("opening {key}: {e:?}"))?;
+    let d = ps.dynamic_config();
+    Ok((d.number_of_publishers(), d.number_of_subscribers()))
+}
+
+/// The iceoryx2 node name of this tool; excluded from node lists.
+fn tool_node_name() -> String {
+    format!("cardiotwin-introspect-{}", std::process::id())
+}
+
+fn is_tool_node(name: &str) -> bool {
+    name.starts_with("cardiotwin-introspect-")
+}
+
+// ---------------------------------------------------------------------------------------
+// A feed: payloads of the followed topics, whatever the transport.
+
+/// Where a payload came from.
+struct Origin<'a> {
+    session: &'a str,
+    topic: &'a str,
+    /// Answered by a latched topic's queryable (Zenoh) rather than published live.
+    replayed: bool,
+}
+
+type OnPayload<'c> = dyn FnMut(Origin<'_>, &[u8]) + 'c;
+
+struct IoxFollow {
+    session: String,
+    topic: String,
+    sub: Box<dyn RawSubscriber>,
+}
+
+/// iceoryx2: one subscriber per followed (session, topic), polled in turn.
+struct IoxFeed {
+    transport: Arc<dyn Transport>,
+    buses: HashMap<String, Bus>,
+    subs: Vec<IoxFollow>,
+    next: usize,
+}
+
+impl IoxFeed {
+    fn new() -> anyhow::Result<Self> {
+        let transport = IceoryxTransport::new(&tool_node_name())
+            .context("joining iceoryx2 (is /dev/shm writable?)")?;
+        Ok(Self {
+            transport: Arc::new(transport),
+            buses: HashMap::new(),
+            subs: Vec::new(),
+            next: 0,
+        })
+    }
+
+    fn follows(&self, session: &str, topic: &str) -> bool {
+        self.subs
+            .iter()
+            .any(|s| s.session == session && s.topic == topic)
+    }
+
+    fn follow(&mut self, s: &IoxService) -> anyhow::Result<()> {
+        if self.follows(&s.session, &s.topic) {
+            return Ok(());
+        }
+        let bus = match self.buses.get(&s.session) {
+            Some(b) => b.clone(),
+            None => {
+                let b = Bus::new(self.transport.clone(), &s.session, "introspect")?;
+                self.buses.insert(s.session.clone(), b.clone());
+                b
+            }
+        };
+        let sub = bus
+            .raw_subscriber(&s.topic, s.qos, 4096)
+            .with_context(|| format!("subscribing to cardiotwin/{}/{}", s.session, s.topic))?;
+        self.subs.push(IoxFollow {
+            session: s.session.clone(),
+            topic: s.topic.clone(),
+            sub,
+        });
+        Ok(())
+    }
+
+    fn unfollow_all(&mut self) {
+        self.subs.clear();
+    }
+
+    fn recv(&mut self, timeout: Duration, on: &mut OnPayload<'_>) -> anyhow::Result<bool> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let n = self.subs.len();
+            if n == 1 {
+                let f = &mut self.subs[0];
+                let (session, topic) = (f.session.as_str(), f.topic.as_str());
+                let got = f.sub.recv_with(timeout, &mut |b| {
+                    on(
+                        Origin {
+                            session,
+                            topic,
+                            replayed: false,
+                        },
+                        b,
+                    );
+                })?;
+                return Ok(got);
+            }
+            for i in 0..n {
+                let k = (self.next + i) % n;
+                let f = &mut self.subs[k];
+                let (session, topic) = (f.session.as_str(), f.topic.as_str());
+                let got = f.sub.recv_with(Duration::ZERO, &mut |b| {
+                    on(
+                        Origin {
+                            session,
+                            topic,
+                            replayed: false,
+                        },
+                        b,
+                    );
+                })?;
+                if got {
+                    self.next = (k + 1) % n;
+                    return Ok(true);
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(false);
+            }
+            std::thread::sleep(left.min(Duration::from_millis(2)));
+        }
+    }
+}
+
+struct ZenohItem {
+    key: String,
+    bytes: Vec<u8>,
+    replayed: bool,
+}
+
+/// Zenoh: subscribers and latched-topic queries on key expressions, into one queue.
+struct ZenohFeed {
+    transport: ZenohTransport,
+    tx: mpsc::Sender<ZenohItem>,
+    rx: mpsc::Receiver<ZenohItem>,
+    subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    /// The last payload per key, to deliver a latched message once when the live sample and
+    /// the query's answer both arrive.
+    last: HashMap<String, (u64, bool)>,
+}
+
+fn hash_of(b: &[u8]) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    b.hash(&mut h);
+    h.finish()
+}
+
+impl ZenohFeed {
+    fn new(args: &BusArgs) -> anyhow::Result<Self> {
+        let cfg = args.zenoh();
+        let transport = ZenohTransport::open(&cfg).with_context(|| {
+            format!(
+                "could not reach a Zenoh node at {} (is a session running there? name one of \
+                 its endpoints with --zenoh-connect)",
+                cfg.connect.join(", ")
+            )
+        })?;
+        let (tx, rx) = mpsc::channel();
+        Ok(Self {
+            transport,
+            tx,
+            rx,
+            subs: Vec::new(),
+            last: HashMap::new(),
+        })
+    }
+
+    /// Follows `cardiotwin/<session|*>/<topic>` (topic may be a pattern such as `*`).
+    fn follow(&mut self, args: &BusArgs, topic: &str, query: bool) -> anyhow::Result<()> {
+        let key = format!(
+            "cardiotwin/{}/{topic}",
+            args.session.as_deref().unwrap_or("*")
+        );
+        let tx = self.tx.clone();
+        let sub = self
+            .transport
+            .session()
+            .declare_subscriber(key.clone())
+            .callback(move |s| {
+                let _ = tx.send(ZenohItem {
+                    key: s.key_expr().as_str().to_string(),
+                    bytes: s.payload().to_bytes().into_owned(),
+                    replayed: false,
+                });
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh: subscribing to {key}: {e}"))?;
+        self.subs.push(sub);
+        if query {
+            self.query(&key)?;
+        }
+        Ok(())
+    }
+
+    /// Asks the latched topics' queryables matching `key` for their last message.
+    fn query(&self, key: &str) -> anyhow::Result<()> {
+        let tx = self.tx.clone();
+        self.transport
+            .session()
+            .get(key)
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(3))
+            .callback(move |reply| {
+                if let Ok(s) = reply.result() {
+                    let _ = tx.send(ZenohItem {
+                        key: s.key_expr().as_str().to_string(),
+                        bytes: s.payload().to_bytes().into_owned(),
+                        replayed: true,
+                    });
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh: querying {key}: {e}"))
+    }
+
+    fn recv(&mut self, timeout: Duration, on: &mut OnPayload<'_>) -> anyhow::Result<bool> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let item = match self.rx.recv_timeout(left) {
+                Ok(i) => i,
+                Err(mpsc::RecvTimeoutError::Timeout) => return Ok(false),
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    anyhow::bail!("zenoh: the session closed")
+                }
+            };
+            let h = hash_of(&item.bytes);
+            let dup = self
+                .last
+                .get(&item.key)
+                .is_some_and(|&(lh, lr)| lh == h && (lr || item.replayed));
+            self.last.insert(item.key.clone(), (h, item.replayed));
+            if dup {
+                continue;
+            }
+            let Some((session, topic)) = split_key(&item.key) else {
+                continue;
+            };
+            on(
+                Origin {
+                    session,
+                    topic,
+                    replayed: item.replayed,
+                },
+                &item.bytes,
+            );
+            return Ok(true);
+        }
+    }
+
+    fn close(self) {
+        drop(self.subs);
+        let _ = self.transport.close();
+    }
+}
+
+enum Feed {
+    Iox(IoxFeed),
+    Zenoh(ZenohFeed),
+}
+
+impl Feed {
+    fn recv(&mut self, timeout: Duration, on: &mut OnPayload<'_>) -> anyhow::Result<bool> {
+        match self {
+            Self::Iox(f) => f.recv(timeout, on),
+            Self::Zenoh(f) => f.recv(timeout, on),
+        }
+    }
+
+    fn close(self) {
+        if let Self::Zenoh(z) = self {
+            z.close();
+        }
+    }
+}
+
+/// Opens the feed for `args`, or says why there is nothing to look at (Zenoh unreachable).
+fn open_feed(args: &BusArgs) -> anyhow::Result<Feed> {
+    Ok(match args.transport {
+        TransportKind::Zenoh => Feed::Zenoh(ZenohFeed::new(args)?),
+        _ => Feed::Iox(IoxFeed::new()?),
+    })
+}
+
+// ---------------------------------------------------------------------------------------
+// node list
+
+#[derive(Debug, Clone, Default, Serialize)]
+struct NodeRow {
+    session: String,
+    name: String,
+    kind: Option<String>,
+    host: Option<String>,
+    pid: Option<u32>,
+    state: Option<String>,
+    progress: Option<f64>,
+    beats_done: Option<u32>,
+    sim_time_ms: Option<f64>,
+    message: Option<String>,
+    /// Seconds since this node's last NodeStatus arrived.
+    last_seen_s: Option<f64>,
+    /// iceoryx2's verdict on the node's process: alive, dead, inaccessible; null on Zenoh.
+    liveliness: Option<String>,
+    #[serde(skip)]
+    seen_at: Option<Instant>,
+}
+
+/// Finds which session an iceoryx2 node name `<session>-<node>` belongs to.
+fn split_iox_name<'a>(name: &'a str, sessions: &BTreeSet<String>) -> Option<(String, &'a str)> {
+    sessions
+        .iter()
+        .filter_map(|s| {
+            name.strip_prefix(s.as_str())
+                .and_then(|r| r.strip_prefix('-'))
+                .filter(|n| !n.is_empty())
+                .map(|n| (s.clone(), n))
+        })
+        .max_by_key(|(s, _)| s.len())
+}
+
+/// Adds a row for every iceoryx2 node attached to a cardiotwin service, with its liveliness.
+fn note_iox_nodes(
+    services: &[IoxService],
+    nodes: &HashMap<String, IoxNode>,
+    sessions: &mut BTreeSet<String>,
+    rows: &mut BTreeMap<(String, String), NodeRow>,
+) {
+    for s in services {
+        sessions.insert(s.session.clone());
+    }
+    for s in services {
+        for id in &s.node_ids {
+            let Some(n) = nodes.get(id) else {
+                continue;
+            };
+            let name = match split_iox_name(&n.name, sessions) {
+                Some((sess, node)) if sess == s.session => node.to_string(),
+                Some(_) => continue,
+                None if n.name.is_empty() => format!("iceoryx2-node-{}", n.id),
+                None => n.name.clone(),
+            };
+            let row = rows
+                .entry((s.session.clone(), name.clone()))
+                .or_insert_with(|| NodeRow {
+                    session: s.session.clone(),
+                    name,
+                    ..NodeRow::default()
+                });
+            row.liveliness = Some(n.liveliness.to_string());
+            row.pid = row.pid.or(n.pid);
+        }
+    }
+}
+
+pub fn node_command(cmd: &NodeCommand) -> anyhow::Result<i32> {
+    match cmd {
+        NodeCommand::List(a) => node_list(a),
+    }
+}
+
+fn node_list(args: &NodeListArgs) -> anyhow::Result<i32> {
+    args.bus.check()?;
+    let window = seconds("--wait-s", args.wait_s)?;
+    let mut rows: BTreeMap<(String, String), NodeRow> = BTreeMap::new();
+    let mut sessions: BTreeSet<String> = BTreeSet::new();
+    let session = args.bus.session.as_deref();
+    let started = Instant::now();
+    // iceoryx2: liveliness first, before this tool's node removes what dead ones left.
+    let mut iox_nodes_by_id: HashMap<String, IoxNode> = HashMap::new();
+    let mut before: Vec<IoxService> = Vec::new();
+    if args.bus.transport == TransportKind::Iceoryx2 {
+        for n in iox_nodes()? {
+            if n.pid != Some(std::process::id()) && !is_tool_node(&n.name) {
+                iox_nodes_by_id.insert(n.id.clone(), n);
+            }
+        }
+        before = iox_services(session)?;
+    }
+    let mut feed = match open_feed(&args.bus) {
+        Ok(f) => f,
+        Err(e) if args.bus.transport == TransportKind::Zenoh => {
+            return print_nodes(args, &sessions, &rows, window, Some(format!("{e:#}")));
+        }
+        Err(e) => return Err(e),
+    };
+    note_iox_nodes(&before, &iox_nodes_by_id, &mut sessions, &mut rows);
+    if let Feed::Zenoh(z) = &mut feed {
+        z.follow(&args.bus, "status", false)?;
+        z.follow(&args.bus, "params-$*", true)?;
+    }
+    let mut last_refresh: Option<Instant> = None;
+    loop {
+        // iceoryx2: (re)discover sessions and their nodes; follow status and params.
+        if let Feed::Iox(iox) = &mut feed
+            && last_refresh.is_none_or(|t| t.elapsed() > Duration::from_millis(250))
+        {
+            last_refresh = Some(Instant::now());
+            for n in iox_nodes()? {
+                if n.pid != Some(std::process::id()) && !is_tool_node(&n.name) {
+                    iox_nodes_by_id.entry(n.id.clone()).or_insert(n);
+                }
+            }
+            let services = iox_services(session)?;
+            note_iox_nodes(&services, &iox_nodes_by_id, &mut sessions, &mut rows);
+            for s in &services {
+                if (s.topic == "status" || s.topic.starts_with("params-"))
+                    && let Err(e) = iox.follow(s)
+                {
+                    tracing::warn!("{e:#}");
+                }
+            }
+        }
+        let waited = started.elapsed();
+        let silent = rows
+            .values()
+            .any(|r| r.seen_at.is_none() && r.liveliness.as_deref() != Some("dead"));
+        if waited >= window && (!silent || waited >= window + STATUS_GRACE) {
+            break;
+        }
+        let left = if waited < window {
+            window - waited
+        } else {
+            window + STATUS_GRACE - waited
+        };
+        let mut on = |o: Origin<'_>, bytes: &[u8]| {
+            sessions.insert(o.session.to_string());
+            if o.topic == "status" {
+                match NodeStatus::decode(bytes) {
+                    Ok(st) => {
+                        let row = rows
+                            .entry((o.session.to_string(), st.node.clone()))
+                            .or_insert_with(|| NodeRow {
+                                session: o.session.to_string(),
+                                name: st.node.clone(),
+                                ..NodeRow::default()
+                            });
+                        row.kind = Some(st.kind);
+                        row.host = Some(st.host);
+                        row.pid = Some(st.pid);
+                        row.state = Some(st.state);
+                        row.progress = st.progress.is_finite().then_some(st.progress);
+                        row.beats_done = Some(st.beats_done);
+                        row.sim_time_ms = Some(st.sim_time_ms);
+                        row.message = Some(st.message);
+                        row.seen_at = Some(Instant::now());
+                    }
+                    Err(e) => eprintln!(
+                        "cardiotwin: cardiotwin/{}/status: skipped a payload of {} bytes: {e}",
+                        o.session,
+                        bytes.len()
+                    ),
+                }
+            } else if let Some(node) = o.topic.strip_prefix("params-") {
+                rows.entry((o.session.to_string(), node.to_string()))
+                    .or_insert_with(|| NodeRow {
+                        session: o.session.to_string(),
+                        name: node.to_string(),
+                        ..NodeRow::default()
+                    });
+            }
+        };
+        feed.recv(left.min(Duration::from_millis(250)), &mut on)?;
+    }
+    let now = Instant::now();
+    for r in rows.values_mut() {
+        r.last_seen_s = r.seen_at.map(|t| now.duration_since(t).as_secs_f64());
+    }
+    feed.close();
+    print_nodes(args, &sessions, &rows, window, None)
+}
+
+fn print_nodes(
+    args: &NodeListArgs,
+    sessions: &BTreeSet<String>,
+    rows: &BTreeMap<(String, String), NodeRow>,
+    window: Duration,
+    unreachable: Option<String>,
+) -> anyhow::Result<i32> {
+    let transport = args.bus.transport.to_string();
+    if rows.is_empty() {
+        match unreachable {
+            Some(e) => eprintln!("no cardiotwin nodes found on {}: {e}", args.bus.where_()),
+            None => eprintln!(
+                "no cardiotwin nodes found on {} within {} s",
+                args.bus.where_(),
+                window.as_secs_f64()
+            ),
+        }
+    }
+    if args.json {
+        let nodes: Vec<&NodeRow> = rows.values().collect();
+        let v = json!({
+            "transport": transport,
+            "window_s": window.as_secs_f64(),
+            "sessions": sessions,
+            "nodes": nodes,
+        });
+        out(&serde_json::to_string_pretty(&v)?);
+        return Ok(0);
+    }
+    if rows.is_empty() {
+        return Ok(0);
+    }
+    let opt = |v: &Option<String>| v.clone().unwrap_or_else(|| "-".into());
+    let mut table = vec![
+        [
+            "SESSION",
+            "NODE",
+            "KIND",
+            "HOST",
+            "PID",
+            "STATE",
+            "PROGRESS",
+            "LAST SEEN",
+            "ALIVE",
+        ]
+        .map(String::from),
+    ];
+    for r in rows.values() {
+        table.push([
+            r.session.clone(),
+            r.name.clone(),
+            opt(&r.kind),
+            opt(&r.host),
+            r.pid.map_or("-".into(), |p| p.to_string()),
+            opt(&r.state),
+            r.progress
+                .map_or("-".into(), |p| format!("{:.0}%", 100.0 * p)),
+            r.last_seen_s
+                .map_or("never".into(), |s| format!("{s:.1} s ago")),
+            opt(&r.liveliness),
+        ]);
+    }
+    print_table(&table);
+    Ok(0)
+}
+
+fn print_table<const N: usize>(rows: &[[String; N]]) {
+    let mut widths = [0usize; N];
+    for r in rows {
+        for (w, c) in widths.iter_mut().zip(r) {
+            *w = (*w).max(c.chars().count());
+        }
+    }
+    for r in rows {
+        let line: Vec<String> = r
+            .iter()
+            .zip(widths)
+            .map(|(c, w)| format!("{c:<w$}"))
+            .collect();
+        if !out(line.join("  ").trim_end()) {
+            return;
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// topic list
+
+#[derive(Debug, Clone, Default, Serialize)]
+struct TopicRow {
+    session: String,
+    topic: String,
+    /// From the first payload seen; null when none arrived in the window.
+    schema: Option<String>,
+    latched: Option<bool>,
+    /// iceoryx2: publishers and subscribers attached to the service; null on Zenoh.
+    publishers: Option<usize>,
+    subscribers: Option<usize>,
+    /// The nodes whose messages arrived (header.source_node).
+    sources: BTreeSet<String>,
+    messages: u64,
+    rate_hz: f64,
+    last_size_bytes: Option<usize>,
+    /// Seconds since the last message seen was published (its header's wall time).
+    last_message_age_s: Option<f64>,
+    error: Option<String>,
+    #[serde(skip)]
+    last_wall_ns: Option<i64>,
+}
+
+pub fn topic_command(cmd: &TopicCommand) -> anyhow::Result<i32> {
+    match cmd {
+        TopicCommand::List(a) => topic_list(a),
+        TopicCommand::Echo(a) => echo(a),
+        TopicCommand::Hz(a) => hz(a),
+    }
+}
+
+fn topic_list(args: &TopicListArgs) -> anyhow::Result<i32> {
+    args.bus.check()?;
+    let window = seconds("--wait-s", args.wait_s)?;
+    let session = args.bus.session.as_deref();
+    let mut rows: BTreeMap<(String, String), TopicRow> = BTreeMap::new();
+    let started = Instant::now();
+    let mut feed = match open_feed(&args.bus) {
+        Ok(f) => f,
+        Err(e) if args.bus.transport == TransportKind::Zenoh => {
+            return print_topics(args, &rows, window, Some(format!("{e:#}")));
+        }
+        Err(e) => return Err(e),
+    };
+    let counter = match &feed {
+        Feed::Iox(_) => Some(
+            iceoryx2::prelude::NodeBuilder::new()
+                .name(
+                    &iceoryx2::prelude::NodeName::new(&tool_node_name())
+                        .map_err(|e| anyhow::anyhow!("naming an iceoryx2 node: {e:?}"))?,
+                )
+                .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
+                .create::<Svc>()
+                .map_err(|e| anyhow::anyhow!("creating an iceoryx2 node: {e}"))?,
+        ),
+        Feed::Zenoh(_) => None,
+    };
+    if let Feed::Zenoh(z) = &mut feed {
+        z.follow(&args.bus, "*", true)?;
+    }
+    let mut last_refresh: Option<Instant> = None;
+    while started.elapsed() < window {
+        if let (Feed::Iox(iox), Some(node)) = (&mut feed, &counter)
+            && last_refresh.is_none_or(|t| t.elapsed() > Duration::from_millis(250))
+        {
+            last_refresh = Some(Instant::now());
+            for s in iox_services(session)? {
+                if iox.follows(&s.session, &s.topic) {
+                    continue;
+                }
+                let key = format!("cardiotwin/{}/{}", s.session, s.topic);
+                let row = rows
+                    .entry((s.session.clone(), s.topic.clone()))
+                    .or_insert_with(|| TopicRow {
+                        session: s.session.clone(),
+                        topic: s.topic.clone(),
+                        latched: Some(s.qos.latched),
+                        ..TopicRow::default()
+                    });
+                // Counted before this tool subscribes, so its own subscriber is not counted.
+                match iox_port_counts(node, &key) {
+                    Ok((p, sub)) => {
+                        row.publishers = Some(p);
+                        row.subscribers = Some(sub);
+                    }
+                    Err(e) => row.error = Some(format!("{e:#}")),
+                }
+                if let Err(e) = iox.follow(&s) {
+                    row.error = Some(format!("{e:#}"));
+                }
+            }
+        }
+        let left = window.saturating_sub(started.elapsed());
+        let mut on = |o: Origin<'_>, bytes: &[u8]| {
+            let row = rows
+                .entry((o.session.to_string(), o.topic.to_string()))
+                .or_insert_with(|| TopicRow {
+                    session: o.session.to_string(),
+                    topic: o.topic.to_string(),
+                    ..TopicRow::default()
+                });
+            row.messages += 1;
+            row.last_size_bytes = Some(bytes.len());
+            if o.replayed {
+                row.latched = Some(true);
+            }
+            match header_of(bytes) {
+                Ok(h) => {
+                    row.schema.get_or_insert(h.schema);
+                    row.sources.insert(h.source_node);
+                    row.last_wall_ns = Some(h.wall_time_ns);
+                }
+                Err(e) => row.error = Some(format!("undecodable payload: {e}")),
+            }
+        };
+        feed.recv(left.min(Duration::from_millis(250)), &mut on)?;
+    }
+    if let Feed::Iox(iox) = &mut feed {
+        // Lossless publishers wait for every subscriber: stop reading and leave at once.
+        iox.unfollow_all();
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    for r in rows.values_mut() {
+        r.last_message_age_s = r.last_wall_ns.map(age_s);
+        r.rate_hz = if r.latched == Some(true) || elapsed <= 0.0 {
+            0.0
+        } else {
+            r.messages as f64 / elapsed
+        };
+        if r.latched.is_none() {
+            r.latched = Some(false);
+        }
+    }
+    feed.close();
+    print_topics(args, &rows, window, None)
+}
+
+fn print_topics(
+    args: &TopicListArgs,
+    rows: &BTreeMap<(String, String), TopicRow>,
+    window: Duration,
+    unreachable: Option<String>,
+) -> anyhow::Result<i32> {
+    if rows.is_empty() {
+        match unreachable {
+            Some(e) => eprintln!("no cardiotwin topics found on {}: {e}", args.bus.where_()),
+            None => eprintln!(
+                "no cardiotwin topics found on {} within {} s",
+                args.bus.where_(),
+                window.as_secs_f64()
+            ),
+        }
+    }
+    if args.json {
+        let topics: Vec<&TopicRow> = rows.values().collect();
+        let v = json!({
+            "transport": args.bus.transport.to_string(),
+            "window_s": window.as_secs_f64(),
+            "topics": topics,
+        });
+        out(&serde_json::to_string_pretty(&v)?);
+        return Ok(0);
+    }
+    if rows.is_empty() {
+        return Ok(0);
+    }
+    let mut table = vec![
+        [
+            "SESSION",
+            "TOPIC",
+            "SCHEMA",
+            "PUB/SUB",
+            "RATE",
+            "LAST MESSAGE",
+            "SIZE",
+        ]
+        .map(String::from),
+    ];
+    for r in rows.values() {
+        let rate = if r.latched == Some(true) {
+            "latched".to_string()
+        } else {
+            format!("{:.1} Hz", r.rate_hz)
+        };
+        table.push([
+            r.session.clone(),
+            r.topic.clone(),
+            r.schema
+                .clone()
+                .map(|s| s.trim_start_matches("cardiotwin_msgs/msg/").to_string())
+                .or_else(|| r.error.clone())
+                .unwrap_or_else(|| "(nothing in the window)".into()),
+            match (r.publishers, r.subscribers) {
+                (Some(p), Some(s)) => format!("{p}/{s}"),
+                _ => "-".into(),
+            },
+            rate,
+            r.last_message_age_s
+                .map_or("-".into(), |a| format!("{a:.1} s ago")),
+            r.last_size_bytes.map_or("-".into(), human_bytes),
+        ]);
+    }
+    print_table(&table);
+    Ok(0)
+}
+
+fn human_bytes(b: usize) -> String {
+    let b = b as f64;
+    if b >= 1e6 {
+        format!("{:.1} MB", b / 1e6)
+    } else if b >= 1e3 {
+        format!("{:.1} kB", b / 1e3)
+    } else {
+        format!("{b} B")
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// topic echo and hz: follow one topic.
+
+/// Follows `topic` in the session asked for (or every session that has it), waiting up to
+/// `timeout` for it to appear on iceoryx2. `Ok(None)`: it never appeared (already said).
+fn follow_topic(args: &BusArgs, topic: &str, timeout: Duration) -> anyhow::Result<Option<Feed>> {
+    args.check()?;
+    cardiotwin_runtime::bus::check_name(topic).context("topic")?;
+    let mut feed = match open_feed(args) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!(
+                "cardiotwin: topic {topic:?}: nothing to follow on {}: {e:#}",
+                args.where_()
+            );
+            return Ok(None);
+        }
+    };
+    match &mut feed {
+        Feed::Zenoh(z) => {
+            z.follow(args, topic, true)?;
+        }
+        Feed::Iox(iox) => {
+            let started = Instant::now();
+            loop {
+                let services = iox_services(args.session.as_deref())?;
+                let matching: Vec<&IoxService> =
+                    services.iter().filter(|s| s.topic == topic).collect();
+                if !matching.is_empty() {
+                    for s in matching {
+                        iox.follow(s)?;
+                    }
+                    break;
+                }
+                if started.elapsed() >= timeout {
+                    let mut there: Vec<String> = services
+                        .iter()
+                        .map(|s| s.topic.clone())
+                        .collect::<BTreeSet<_>>()
+                        .into_iter()
+                        .collect();
+                    if there.is_empty() {
+                        there.push("none".into());
+                    }
+                    eprintln!(
+                        "cardiotwin: no topic {topic:?} on {} within {} s (topics there: {})",
+                        args.where_(),
+                        timeout.as_secs_f64(),
+                        there.join(", ")
+                    );
+                    return Ok(None);
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+    }
+    Ok(Some(feed))
+}
+
+fn never_arrived(args: &BusArgs, topic: &str, timeout: Duration) {
+    let hint = match args.transport {
+        TransportKind::Zenoh => format!(
+            " (nothing published on cardiotwin/{}/{topic} reached {}; `cardiotwin topic \
+             list --transport zenoh` shows what flows)",
+            args.session.as_deref().unwrap_or("*"),
+            args.zenoh().connect.join(", ")
+        ),
+        _ => " (the topic exists but nothing was published on it)".into(),
+    };
+    eprintln!(
+        "cardiotwin: topic {topic:?} produced no message on {} within {} s{hint}",
+        args.where_(),
+        timeout.as_secs_f64()
+    );
+}
+
+fn echo(args: &EchoArgs) -> anyhow::Result<i32> {
+    let timeout = seconds("--timeout-s", args.timeout_s)?;
+    let shutdown = ShutdownFlag::from_signals().context("installing signal handlers")?;
+    let started = Instant::now();
+    let Some(mut feed) = follow_topic(&args.bus, &args.topic, timeout)? else {
+        return Ok(1);
+    };
+    let mut printed = 0u64;
+    let mut skipped = 0u64;
+    let mut closed = false;
+    let code = loop {
+        if args.count.is_some_and(|n| printed >= n) || closed {
+            break 0;
+        }
+        if shutdown.is_raised() {
+            break 0;
+        }
+        if printed == 0 && started.elapsed() >= timeout {
+            never_arrived(&args.bus, &args.topic, timeout);
+            break 1;
+        }
+        let mut on = |o: Origin<'_>, bytes: &[u8]| match decode_json(bytes, args.full) {
+            Ok(v) => {
+                printed += 1;
+                let line = if args.json {
+                    serde_json::to_string(&v).unwrap_or_default()
+                } else {
+                    render(o.topic, o.session, printed, bytes.len(), &v)
+                };
+                closed = !out(&line);
+            }
+            Err(e) => {
+                skipped += 1;
+                eprintln!(
+                    "cardiotwin: cardiotwin/{}/{}: skipped a payload of {} bytes: {e}",
+                    o.session,
+                    o.topic,
+                    bytes.len()
+                );
+            }
+        };
+        feed.recv(Duration::from_millis(200), &mut on)?;
+    };
+    if skipped > 0 {
+        eprintln!("cardiotwin: {skipped} undecodable payloads skipped");
+    }
+    feed.close();
+    Ok(code)
+}
+
+#[derive(Debug, Serialize)]
+struct HzSummary {
+    topic: String,
+    transport: String,
+    sessions: BTreeSet<String>,
+    messages: u64,
+    bytes: u64,
+    duration_s: f64,
+    rate_hz: f64,
+    bytes_per_s: f64,
+    window_s: f64,
+    window_rate_hz: f64,
+    window_bytes_per_s: f64,
+    min_gap_ms: Option<f64>,
+    max_gap_ms: Option<f64>,
+    mean_size_bytes: Option<f64>,
+}
+
+fn hz(args: &HzArgs) -> anyhow::Result<i32> {
+    let timeout = seconds("--timeout-s", args.timeout_s)?;
+    let window = seconds("--window-s", args.window_s)?.max(Duration::from_millis(100));
+    let duration = args
+        .duration_s
+        .map(|d| seconds("--duration-s", d))
+        .transpose()?;
+    let shutdown = ShutdownFlag::from_signals().context("installing signal handlers")?;
+    let Some(mut feed) = follow_topic(&args.bus, &args.topic, timeout)? else {
+        return Ok(1);
+    };
+    let started = Instant::now();
+    let mut recent: VecDeque<(Instant, usize)> = VecDeque::new();
+    let mut sessions = BTreeSet::new();
+    let (mut messages, mut bytes) = (0u64, 0u64);
+    let (mut min_gap, mut max_gap): (Option<f64>, Option<f64>) = (None, None);
+    let mut last_at: Option<Instant> = None;
+    let mut last_print = Instant::now();
+    let window_rates = |recent: &VecDeque<(Instant, usize)>, now: Instant| {
+        let span = now.duration_since(started).min(window).as_secs_f64();
+        let n = recent.len() as f64;
+        let b: usize = recent.iter().map(|&(_, b)| b).sum();
+        if span > 0.0 {
+            (n / span, b as f64 / span)
+        } else {
+            (0.0, 0.0)
+        }
+    };
+    let code = loop {
+        let now = Instant::now();
+        if args.count.is_some_and(|n| messages >= n)
+            || duration.is_some_and(|d| now.duration_since(started) >= d)
+            || shutdown.is_raised()
+        {
+            break if messages == 0 && !shutdown.is_raised() {
+                never_arrived(&args.bus, &args.topic, now.duration_since(started));
+                1
+            } else {
+                0
+            };
+        }
+        if messages == 0 && now.duration_since(started) >= timeout {
+            never_arrived(&args.bus, &args.topic, timeout);
+            break 1;
+        }
+        let mut on = |o: Origin<'_>, b: &[u8]| {
+            let t = Instant::now();
+            sessions.insert(o.session.to_string());
+            if let Some(l) = last_at {
+                let gap = t.duration_since(l).as_secs_f64() * 1e3;
+                min_gap = Some(min_gap.map_or(gap, |m: f64| m.min(gap)));
+                max_gap = Some(max_gap.map_or(gap, |m: f64| m.max(gap)));
+            }
+            last_at = Some(t);
+            messages += 1;
+            bytes += b.len() as u64;
+            recent.push_back((t, b.len()));
+        };
+        let mut wait = Duration::from_millis(100);
+        if let Some(d) = duration {
+            wait = wait.min(d.saturating_sub(now.duration_since(started)));
+        }
+        feed.recv(wait, &mut on)?;
+        let now = Instant::now();
+        while recent
+            .front()
+            .is_some_and(|&(t, _)| now.duration_since(t) > window)
+        {
+            recent.pop_front();
+        }
+        if last_print.elapsed() >= Duration::from_secs(1) {
+            last_print = Instant::now();
+            let (r, bps) = window_rates(&recent, now);
+            let line = format!(
+                "{}: {r:.2} msg/s  {}/s  ({} in the last {:.1} s, {messages} in all)",
+                args.topic,
+                human_bytes(bps as usize),
+                recent.len(),
+                now.duration_since(started).min(window).as_secs_f64()
+            );
+            if args.json {
+                eprintln!("{line}");
+            } else if !out(&line) {
+                break 0;
+            }
+        }
+    };
+    feed.close();
+    if code != 0 {
+        return Ok(code);
+    }
+    let now = Instant::now();
+    let elapsed = now.duration_since(started).as_secs_f64();
+    let (wr, wb) = window_rates(&recent, now);
+    let summary = HzSummary {
+        topic: args.topic.clone(),
+        transport: args.bus.transport.to_string(),
+        sessions,
+        messages,
+        bytes,
+        duration_s: elapsed,
+        rate_hz: if elapsed > 0.0 {
+            messages as f64 / elapsed
+        } else {
+            0.0
+        },
+        bytes_per_s: if elapsed > 0.0 {
+            bytes as f64 / elapsed
+        } else {
+            0.0
+        },
+        window_s: window.as_secs_f64(),
+        window_rate_hz: wr,
+        window_bytes_per_s: wb,
+        min_gap_ms: min_gap,
+        max_gap_ms: max_gap,
+        mean_size_bytes: (messages > 0).then(|| bytes as f64 / messages as f64),
+    };
+    if args.json {
+        out(&serde_json::to_string_pretty(&summary)?);
+    } else {
+        out(&format!(
+            "{}: {} messages in {:.1} s: {:.2} msg/s, {}/s",
+            summary.topic,
+            summary.messages,
+            summary.duration_s,
+            summary.rate_hz,
+            human_bytes(summary.bytes_per_s as usize)
+        ));
+    }
+    Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_arrays_are_summarised_short_ones_kept() {
+        let v = json!({"a": (0..40).collect::<Vec<_>>(), "b": [1.5, 2.5], "c": [{"x": (0..20).map(|i| i as f64 * 0.5).collect::<Vec<_>>()}]});
+        let s = summarise(v);
+        assert_eq!(s["a"]["len"], 40);
+        assert_eq!(s["a"]["min"], 0);
+        assert_eq!(s["a"]["max"], 39);
+        assert_eq!(
+            s["a"]["first"].as_array().map(Vec::len),
+            Some(SUMMARY_FIRST)
+        );
+        assert_eq!(s["b"], json!([1.5, 2.5]));
+        assert_eq!(s["c"][0]["x"]["max"], 9.5);
+    }
+
+    #[test]
+    fn vm_frames_are_decoded_in_place_and_garbage_refused() {
+        let mut f = VmFrame {
+            vm_mv: (0..100).map(|i| i as f32 - 80.0).collect(),
+            ..VmFrame::default()
+        };
+        f.header.schema = VmFrame::schema_id();
+        let v = decode_json(&f.encode(), false).expect("decodes");
+        assert_eq!(v["vm_mv"]["len"], 100);
+        assert_eq!(v["vm_mv"]["min"], -80.0);
+        assert_eq!(v["vm_mv"]["max"], 19.0);
+        let full = decode_json(&f.encode(), true).expect("decodes");
+        assert_eq!(full["vm_mv"].as_array().map(Vec::len), Some(100));
+        assert!(decode_json(b"garbage!", false).is_err());
+    }
+
+    #[test]
+    fn iceoryx_node_names_split_at_the_longest_session() {
+        let sessions: BTreeSet<String> = ["a".to_string(), "a-b".to_string()].into();
+        assert_eq!(
+            split_iox_name("a-b-solver", &sessions),
+            Some(("a-b".to_string(), "solver"))
+        );
+        assert_eq!(split_iox_name("zzz", &sessions), None);
+        assert_eq!(split_key("cardiotwin/s1/vm"), Some(("s1", "vm")));
+        assert_eq!(split_key("other/s1/vm"), None);
+    }
+}

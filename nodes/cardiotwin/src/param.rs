@@ -1,0 +1,169 @@
+//! `cardiotwin param`: the control side of live parameters. Changes go to a node as
+//! ParamChange messages and come back as ParamAck with when they take effect; declarations
+//! are read from each node's latched `params-<node>` topic.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use cardiotwin_msgs::{Header, NodeStatus, ParamAck, ParamChange, Params};
+use cardiotwin_runtime::bus::Bus;
+use cardiotwin_runtime::{NodeOptions, open_transport};
+
+#[derive(Debug, clap::Subcommand)]
+pub enum ParamCommand {
+    /// Every parameter of every node (or one node): type, value, unit, range, when it applies.
+    List(ListArgs),
+    /// Change one parameter of one node; prints the node's acknowledgement.
+    Set(SetArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ListArgs {
+    /// Only this node.
+    #[arg(long)]
+    pub node: Option<String>,
+    /// How long to listen for nodes, seconds.
+    #[arg(long, default_value_t = 2.5)]
+    pub wait_s: f64,
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub bus: NodeOptions,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SetArgs {
+    /// The node, e.g. anatomy.
+    #[arg(value_name = "NODE")]
+    pub target: String,
+    /// The parameter, e.g. subject.
+    #[arg(value_name = "PARAM")]
+    pub param: String,
+    /// The value as JSON (a bare word is taken as a string): 3, 0.5, true, male.
+    pub value: String,
+    /// How long to wait for the acknowledgement, seconds.
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout_s: f64,
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub bus: NodeOptions,
+}
+
+fn join(opts: &NodeOptions) -> anyhow::Result<Bus> {
+    let name = format!("control-{}", std::process::id());
+    let transport = open_transport(opts, &name)
+        .with_context(|| format!("joining the {} bus", opts.transport))?;
+    Ok(Bus::new(transport, &opts.session, &name)?)
+}
+
+pub fn run(cmd: ParamCommand) -> anyhow::Result<i32> {
+    match cmd {
+        ParamCommand::List(a) => list(&a),
+        ParamCommand::Set(a) => set(&a),
+    }
+}
+
+fn list(a: &ListArgs) -> anyhow::Result<i32> {
+    let bus = join(&a.bus)?;
+    // Nodes announce themselves on the status topic at least every two seconds.
+    let mut status = bus.subscriber::<NodeStatus>()?;
+    let mut nodes: Vec<String> = a.node.iter().cloned().collect();
+    let deadline = Instant::now() + Duration::from_secs_f64(a.wait_s);
+    while a.node.is_none() && Instant::now() < deadline {
+        if let Some(s) = status.recv(Duration::from_millis(100))?
+            && !nodes.contains(&s.node)
+        {
+            nodes.push(s.node);
+        }
+    }
+    let mut out: BTreeMap<String, Params> = BTreeMap::new();
+    for n in &nodes {
+        let mut sub = bus.subscriber_on::<Params>(&format!("params-{n}"), 4096)?;
+        let until = Instant::now() + Duration::from_secs_f64(a.wait_s.max(1.0));
+        while Instant::now() < until {
+            if let Some(p) = sub.recv(Duration::from_millis(100))? {
+                out.insert(n.clone(), p);
+                break;
+            }
+        }
+    }
+    if out.is_empty() {
+        eprintln!(
+            "no node of session {:?} on {} declared parameters within {} s",
+            a.bus.session, a.bus.transport, a.wait_s
+        );
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        for (n, p) in &out {
+            println!("{n}:");
+            for d in &p.params {
+                let range = match (d.min.is_finite(), d.max.is_finite()) {
+                    (true, true) => format!(" [{}, {}]", d.min, d.max),
+                    (true, false) => format!(" [>= {}]", d.min),
+                    (false, true) => format!(" [<= {}]", d.max),
+                    _ => String::new(),
+                };
+                println!(
+                    "  {:<18} {:<6} = {} {}{}  ({}) {}",
+                    d.name, d.type_, d.value_json, d.unit, range, d.applies_at, d.description
+                );
+            }
+        }
+    }
+    Ok(0)
+}
+
+fn set(a: &SetArgs) -> anyhow::Result<i32> {
+    let bus = join(&a.bus)?;
+    let value: serde_json::Value = serde_json::from_str(&a.value)
+        .unwrap_or_else(|_| serde_json::Value::from(a.value.as_str()));
+    let mut acks = bus.subscriber::<ParamAck>()?;
+    let mut changes = bus.publisher::<ParamChange>()?;
+    let now_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    let request_id = now_ns ^ (u64::from(std::process::id()) << 40);
+    let mut change = ParamChange {
+        header: Header::default(),
+        target_node: a.target.clone(),
+        name: a.param.clone(),
+        value_json: value.to_string(),
+        request_id,
+    };
+    let deadline = Instant::now() + Duration::from_secs_f64(a.timeout_s);
+    let mut next_send = Instant::now();
+    // Resent every half second until answered: the change topic is not latched, and a node
+    // that joins a moment later must still get it. Nodes apply a request id once.
+    while Instant::now() < deadline {
+        if Instant::now() >= next_send {
+            changes.publish(&mut change)?;
+            next_send = Instant::now() + Duration::from_millis(500);
+        }
+        if let Some(ack) = acks.recv(Duration::from_millis(50))?
+            && ack.request_id == request_id
+        {
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&ack)?);
+            } else if ack.accepted {
+                println!(
+                    "{}.{} = {}: accepted, applies at {}",
+                    ack.node, ack.name, change.value_json, ack.applies_at
+                );
+            } else {
+                println!("{}.{}: refused: {}", ack.node, ack.name, ack.reason);
+            }
+            return Ok(if ack.accepted { 0 } else { 1 });
+        }
+    }
+    bail!(
+        "no node {:?} in session {:?} answered within {} s",
+        a.target,
+        a.bus.session,
+        a.timeout_s
+    )
+}

@@ -1,0 +1,594 @@
+//! The recorder node and the bag tools behind `cardiotwin bag`.
+//!
+//! The recorder subscribes to every topic of its session (or a chosen set) on whatever
+//! transport it runs on and writes one MCAP file with profile `ros2`: a channel per bus topic
+//! (`/cardiotwin/<topic>`, the bus key in the channel metadata), the ROS 2 `.msg` text as a
+//! `ros2msg` schema, the bus payload bytes unchanged as `cdr` messages, log time = when the
+//! recorder received a message, publish time = the wall time in its header. A `session`
+//! metadata record (launch file, versions, git revision, recorder parameters) is written first
+//! and a `parameters` record (every node's last declared values) at a clean finish; parameter
+//! traffic (`params-<node>`, `param_change`, `param_ack`) is recorded as channels like any other.
+//!
+//! Each subscriber has a thread of its own that blocks in the transport's receive (no polling)
+//! and hands payloads to the writing thread over a bounded channel, so a burst on one topic
+//! never delays another and a slow disk pushes back on the bus instead of growing memory.
+//! Chunks are written whole and flushed at 1 MiB or after a second (see [`bag`]), so a
+//! recorder killed with SIGKILL leaves a bag readable up to its last chunk; SIGTERM finishes
+//! the summary, well within the launcher's grace.
+
+pub mod bag;
+pub mod error;
+pub mod info;
+pub mod read;
+pub mod replay;
+pub mod rosbag2;
+pub mod types;
+pub mod views;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use cardiotwin_msgs::cdr::CdrReader;
+use cardiotwin_msgs::vm_frame::VmFrameView;
+use cardiotwin_msgs::{
+    ActivationMap, Anatomy, Cdr, EcgBlock, ElectrodeSets, Header, Message, NodeStatus, Params,
+};
+use cardiotwin_runtime::bus::{RawSubscriber, wall_time_ns};
+use cardiotwin_runtime::{
+    AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec,
+};
+use crossbeam_channel::{Receiver, Sender, bounded};
+
+pub use bag::{BagWriter, FinishedBag};
+pub use error::BagError;
+pub use read::{BagScan, RepairReport, repair, scan};
+pub use types::{TypeInfo, channel_topic, type_for_schema_name, type_for_topic};
+
+pub const KIND: &str = "recorder";
+
+/// The git revision this binary was built from, when the build knew it.
+pub const GIT_REVISION: Option<&str> = option_env!("CARDIOTWIN_GIT_REVISION");
+
+pub fn param_specs() -> Vec<ParamSpec> {
+    vec![
+        ParamSpec::string(
+            "topics",
+            "",
+            AppliesAt::Restart,
+            "comma-separated bus topics to record; empty: all of them. \"params\" includes every node's params-<node> topic",
+        ),
+        ParamSpec::i64(
+            "vm_stride",
+            10,
+            "frames",
+            (Some(0.0), Some(1e6)),
+            AppliesAt::Restart,
+            "keep every Nth VmFrame (by header sequence; the final frame always); 0: record no VmFrame and do not subscribe to vm",
+        ),
+        ParamSpec::string(
+            "bag",
+            "",
+            AppliesAt::Restart,
+            "output path; empty: bags/<session>.mcap (rosbag2 layout: the folder bags/<session>/)",
+        ),
+        ParamSpec::string(
+            "layout",
+            "mcap",
+            AppliesAt::Restart,
+            "mcap (one file) or rosbag2 (a folder with <name>_0.mcap and metadata.yaml)",
+        ),
+        ParamSpec::bool(
+            "foxglove_views",
+            false,
+            AppliesAt::Restart,
+            "also write JSON views Foxglove renders (ECG plot, heart point cloud, electrodes); mcap layout only",
+        ),
+        ParamSpec::i64(
+            "heart_vm_stride",
+            5,
+            "frames",
+            (Some(1.0), Some(1e6)),
+            AppliesAt::Restart,
+            "with foxglove_views: one heart point cloud per this many recorded VmFrames",
+        ),
+        ParamSpec::string(
+            "nodes",
+            "",
+            AppliesAt::Restart,
+            "comma-separated node names whose params-<node> topics are subscribed at start; other nodes are found on the status topic",
+        ),
+        ParamSpec::string(
+            "launch_text",
+            "",
+            AppliesAt::Restart,
+            "launch file text to store in the session metadata",
+        ),
+        ParamSpec::string(
+            "launch_file",
+            "",
+            AppliesAt::Restart,
+            "launch file to read and store in the session metadata (when launch_text is empty)",
+        ),
+    ]
+}
+
+fn list(s: &str) -> Vec<String> {
+    s.split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(String::from)
+        .collect()
+}
+
+/// A payload as the reader thread received it.
+struct Incoming {
+    sub: usize,
+    log_time: u64,
+    bytes: Vec<u8>,
+}
+
+/// One subscription: its topic, type, and the MCAP channel it is recorded on (none for the
+/// status subscription kept only to discover nodes).
+struct Sub {
+    topic: String,
+    info: TypeInfo,
+    channel: Option<u16>,
+}
+
+/// Receives on one subscriber until `stop`, then drains what is already queued.
+fn spawn_reader(
+    sub: usize,
+    mut raw: Box<dyn RawSubscriber>,
+    tx: Sender<Incoming>,
+    stop: Arc<AtomicBool>,
+    vm_stride: Option<u64>,
+) -> JoinHandle<Result<(), BusError>> {
+    std::thread::spawn(move || {
+        loop {
+            let stopping = stop.load(Ordering::SeqCst);
+            let timeout = if stopping {
+                Duration::ZERO
+            } else {
+                Duration::from_millis(100)
+            };
+            let got = raw.recv_with(timeout, &mut |bytes| {
+                if let Some(stride) = vm_stride {
+                    // Decimate here, before the copy: frames are large and most are dropped.
+                    let keep = VmFrameView::parse(bytes)
+                        .map(|v| v.final_frame || v.header.sequence.is_multiple_of(stride))
+                        .unwrap_or(true);
+                    if !keep {
+                        return;
+                    }
+                }
+                let _ = tx.send(Incoming {
+                    sub,
+                    log_time: u64::try_from(wall_time_ns()).unwrap_or(0),
+                    bytes: bytes.to_vec(),
+                });
+            })?;
+            if stopping && !got {
+                return Ok(());
+            }
+        }
+    })
+}
+
+/// The recorder's state while it runs.
+struct Recorder {
+    bag: BagWriter,
+    views: Option<views::Views>,
+    subs: Vec<Sub>,
+    threads: Vec<JoinHandle<Result<(), BusError>>>,
+    tx: Sender<Incoming>,
+    rx: Receiver<Incoming>,
+    stop: Arc<AtomicBool>,
+    /// Nodes whose params-<node> topic is subscribed.
+    param_nodes: BTreeSet<String>,
+    record_params: bool,
+    /// Each node's last declared parameter values (name -> JSON), for the final metadata.
+    last_params: BTreeMap<String, BTreeMap<String, String>>,
+    invalid: u64,
+}
+
+impl Recorder {
+    fn subscribe(
+        &mut self,
+        ctx: &NodeContext,
+        topic: &str,
+        record: bool,
+        vm_stride: Option<u64>,
+    ) -> Result<(), NodeError> {
+        let info = type_for_topic(topic).ok_or_else(|| NodeError::Input {
+            what: "parameter topics".into(),
+            reason: format!(
+                "{topic:?} is no cardiotwin topic: expected one of {} or params-<node>",
+                cardiotwin_msgs::ALL_TOPICS.join(", ")
+            ),
+        })?;
+        let raw =
+            ctx.bus
+                .raw_subscriber(topic, info.qos, if info.qos.large { 1 << 20 } else { 4096 })?;
+        let channel = if record {
+            Some(
+                self.bag
+                    .add_cdr_channel(&ctx.bus.key(topic), topic, &info)
+                    .map_err(bag_err)?,
+            )
+        } else {
+            None
+        };
+        let idx = self.subs.len();
+        self.subs.push(Sub {
+            topic: topic.to_string(),
+            info,
+            channel,
+        });
+        self.threads.push(spawn_reader(
+            idx,
+            raw,
+            self.tx.clone(),
+            self.stop.clone(),
+            vm_stride,
+        ));
+        Ok(())
+    }
+
+    fn subscribe_params_of(&mut self, ctx: &NodeContext, node: &str) -> Result<(), NodeError> {
+        if !self.record_params || !self.param_nodes.insert(node.to_string()) {
+            return Ok(());
+        }
+        let topic = format!("{}{node}", types::PARAMS_PREFIX);
+        if cardiotwin_runtime::bus::check_name(&topic).is_err() {
+            return Ok(());
+        }
+        self.subscribe(ctx, &topic, true, None)
+    }
+
+    /// Records one payload and feeds the views and the node discovery.
+    fn handle(&mut self, ctx: &NodeContext, m: Incoming) -> Result<(), NodeError> {
+        let Some(sub) = self.subs.get(m.sub) else {
+            return Ok(());
+        };
+        let (topic, info, channel) = (sub.topic.clone(), sub.info, sub.channel);
+        let type_name = info.type_name;
+        let header = match CdrReader::new(&m.bytes).and_then(|mut r| Header::read_cdr(&mut r)) {
+            Ok(h) if h.schema == info.schema_id() => h,
+            Ok(h) => {
+                self.note_invalid(&topic, &format!("schema {:?}", h.schema));
+                return Ok(());
+            }
+            Err(e) => {
+                self.note_invalid(&topic, &e.to_string());
+                return Ok(());
+            }
+        };
+        let publish_time = u64::try_from(header.wall_time_ns).unwrap_or(0);
+        if let Some(ch) = channel {
+            self.bag
+                .write(
+                    ch,
+                    header.sequence as u32,
+                    m.log_time,
+                    publish_time,
+                    &m.bytes,
+                )
+                .map_err(bag_err)?;
+        }
+        match type_name {
+            "NodeStatus" => {
+                if let Ok(s) = NodeStatus::decode(&m.bytes) {
+                    self.subscribe_params_of(ctx, &s.node)?;
+                }
+            }
+            "Params" => {
+                if let Ok(p) = Params::decode(&m.bytes) {
+                    let values = p
+                        .params
+                        .iter()
+                        .map(|d| (d.name.clone(), d.value_json.clone()))
+                        .collect();
+                    self.last_params.insert(p.node, values);
+                }
+            }
+            _ => {}
+        }
+        if let Some(v) = &mut self.views {
+            let t = m.log_time;
+            let r = match type_name {
+                "Anatomy" => Anatomy::decode(&m.bytes)
+                    .ok()
+                    .map(|a| v.on_anatomy(&mut self.bag, &a, t)),
+                "ElectrodeSets" => ElectrodeSets::decode(&m.bytes)
+                    .ok()
+                    .map(|e| v.on_electrodes(&mut self.bag, &e, t)),
+                "ActivationMap" => ActivationMap::decode(&m.bytes)
+                    .ok()
+                    .map(|a| v.on_activation(&mut self.bag, &a, t)),
+                "VmFrame" => VmFrameView::parse(&m.bytes)
+                    .ok()
+                    .map(|f| v.on_vm(&mut self.bag, &f, t)),
+                "EcgBlock" => EcgBlock::decode(&m.bytes)
+                    .ok()
+                    .map(|b| v.on_ecg(&mut self.bag, &b, t)),
+                _ => None,
+            };
+            if let Some(r) = r {
+                r.map_err(bag_err)?;
+            }
+        }
+        tracing::trace!(topic, "recorded");
+        Ok(())
+    }
+
+    fn note_invalid(&mut self, topic: &str, why: &str) {
+        self.invalid += 1;
+        tracing::warn!(
+            topic,
+            "skipped a payload that is not a valid message: {why}"
+        );
+    }
+}
+
+fn bag_err(e: BagError) -> NodeError {
+    NodeError::Compute(e.to_string())
+}
+
+/// Where the bag goes, from the `bag` parameter and the session name.
+fn bag_path(param: &str, session: &str, rosbag2: bool) -> PathBuf {
+    if !param.is_empty() {
+        return PathBuf::from(param);
+    }
+    if rosbag2 {
+        PathBuf::from(format!("bags/{session}"))
+    } else {
+        PathBuf::from(format!("bags/{session}.mcap"))
+    }
+}
+
+/// Records the session until shutdown, then finishes the bag.
+pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
+    let p = &ctx.params;
+    let layout = p.string("layout");
+    let rosbag2 = match layout.as_str() {
+        "mcap" => false,
+        "rosbag2" => true,
+        other => {
+            return Err(NodeError::Input {
+                what: "parameter layout".into(),
+                reason: format!("{other:?}: expected mcap or rosbag2"),
+            });
+        }
+    };
+    let want_views = p.bool("foxglove_views");
+    if want_views && rosbag2 {
+        return Err(NodeError::Input {
+            what: "parameter foxglove_views".into(),
+            reason: "needs layout = \"mcap\": rosbag2 readers (rosbags) refuse a bag holding JSON channels".into(),
+        });
+    }
+    let vm_stride = u64::try_from(p.i64("vm_stride")).unwrap_or(0);
+    let heart_vm_stride = u64::try_from(p.i64("heart_vm_stride")).unwrap_or(1);
+    let requested = list(&p.string("topics"));
+    let topics: Vec<String> = if requested.is_empty() {
+        cardiotwin_msgs::ALL_TOPICS
+            .iter()
+            .map(|t| t.to_string())
+            .collect()
+    } else {
+        requested
+    };
+    let session = ctx.bus.session().to_string();
+    let path = bag_path(&p.string("bag"), &session, rosbag2);
+    let (dir, file) = if rosbag2 {
+        let (d, f) = rosbag2::layout(&path);
+        (Some(d), f)
+    } else {
+        (None, path.clone())
+    };
+    let launch_file = p.string("launch_file");
+    let mut launch_text = p.string("launch_text");
+    if launch_text.is_empty() && !launch_file.is_empty() {
+        match std::fs::read_to_string(&launch_file) {
+            Ok(t) => launch_text = t,
+            Err(e) => tracing::warn!("launch file {launch_file} not stored in the bag: {e}"),
+        }
+    }
+    let nodes = list(&p.string("nodes"));
+    let recorder_params: serde_json::Map<String, serde_json::Value> = param_specs()
+        .iter()
+        .filter(|s| s.name != "launch_text")
+        .filter_map(|s| p.get(s.name).map(|v| (s.name.to_string(), v.clone())))
+        .collect();
+
+    let mut bag = BagWriter::create(&file).map_err(bag_err)?;
+    let mut session_meta = BTreeMap::from([
+        ("session".to_string(), session.clone()),
+        (
+            "transport".to_string(),
+            ctx.bus.transport_kind().to_string(),
+        ),
+        (
+            "cardiotwin_version".to_string(),
+            env!("CARGO_PKG_VERSION").to_string(),
+        ),
+        ("recorder_node".to_string(), ctx.name().to_string()),
+        ("started_unix_ns".to_string(), wall_time_ns().to_string()),
+        ("topics".to_string(), topics.join(",")),
+        (
+            "recorder_params".to_string(),
+            serde_json::Value::Object(recorder_params).to_string(),
+        ),
+        (
+            "msgs_schema_note".to_string(),
+            "payloads are cardiotwin CDR; header.schema names type and version".to_string(),
+        ),
+    ]);
+    if let Some(rev) = GIT_REVISION {
+        session_meta.insert("git_revision".into(), rev.into());
+    }
+    if !launch_text.is_empty() {
+        session_meta.insert("launch_text".into(), launch_text);
+    }
+    if !launch_file.is_empty() {
+        session_meta.insert("launch_file".into(), launch_file);
+    }
+    bag.write_metadata("session", session_meta)
+        .map_err(bag_err)?;
+    let views = if want_views {
+        Some(views::Views::new(&mut bag, heart_vm_stride).map_err(bag_err)?)
+    } else {
+        None
+    };
+    let (tx, rx) = bounded(1024);
+    let mut rec = Recorder {
+        bag,
+        views,
+        subs: Vec::new(),
+        threads: Vec::new(),
+        tx,
+        rx,
+        stop: Arc::new(AtomicBool::new(false)),
+        param_nodes: BTreeSet::new(),
+        record_params: topics.iter().any(|t| t == "params"),
+        last_params: BTreeMap::new(),
+        invalid: 0,
+    };
+    let result = record(ctx, &mut rec, &topics, vm_stride, &nodes);
+    // Whatever happened, stop the readers and close the file properly.
+    rec.stop.store(true, Ordering::SeqCst);
+    let drained = drain(ctx, &mut rec);
+    let Recorder {
+        bag,
+        last_params,
+        invalid,
+        ..
+    } = rec;
+    let mut params_meta = BTreeMap::new();
+    for (node, values) in &last_params {
+        params_meta.insert(
+            node.clone(),
+            serde_json::to_string(values).unwrap_or_default(),
+        );
+    }
+    let mut bag = bag;
+    bag.write_metadata("parameters", params_meta)
+        .map_err(bag_err)?;
+    let finished = bag.finish().map_err(bag_err)?;
+    if let Some(dir) = &dir {
+        let name = file
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        rosbag2::write_metadata(
+            dir,
+            &name,
+            &finished.channels,
+            finished.start_ns,
+            finished.end_ns,
+        )
+        .map_err(bag_err)?;
+    }
+    let where_ = dir.as_ref().unwrap_or(&file).display().to_string();
+    tracing::info!(
+        messages = finished.messages,
+        bytes = finished.bytes,
+        invalid,
+        "bag {where_} finished: {} messages, {:.2} MiB",
+        finished.messages,
+        finished.bytes as f64 / f64::from(1 << 20)
+    );
+    result?;
+    drained?;
+    Ok(())
+}
+
+fn record(
+    ctx: &mut NodeContext,
+    rec: &mut Recorder,
+    topics: &[String],
+    vm_stride: u64,
+    nodes: &[String],
+) -> Result<(), NodeError> {
+    for t in topics {
+        if t == "vm" {
+            if vm_stride > 0 {
+                rec.subscribe(ctx, t, true, Some(vm_stride))?;
+            }
+            continue;
+        }
+        rec.subscribe(ctx, t, true, None)?;
+    }
+    if !topics.iter().any(|t| t == "status") {
+        // Kept to find the nodes of the session (their params-<node> topics), not recorded.
+        rec.subscribe(ctx, "status", false, None)?;
+    }
+    let own = ctx.name().to_string();
+    rec.subscribe_params_of(ctx, &own)?;
+    for n in nodes {
+        rec.subscribe_params_of(ctx, n)?;
+    }
+    let where_ = rec.bag.path().display().to_string();
+    tracing::info!(topics = topics.len(), "recording to {where_}");
+    ctx.report(
+        NodeState::Running,
+        NodeProgress {
+            message: format!("recording to {where_}"),
+            ..NodeProgress::default()
+        },
+    )?;
+    while !ctx.should_stop() {
+        match rec.rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(m) => rec.handle(ctx, m)?,
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+        }
+        rec.bag.flush_if_due().map_err(bag_err)?;
+        if let Some(i) = rec.threads.iter().position(JoinHandle::is_finished) {
+            let h = rec.threads.swap_remove(i);
+            match h.join() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => return Err(e.into()),
+                Err(_) => return Err(NodeError::Compute("a reader thread panicked".into())),
+            }
+        }
+        let messages = rec.bag.messages();
+        ctx.tick(
+            || NodeProgress {
+                message: format!("{messages} messages"),
+                ..NodeProgress::default()
+            },
+            Duration::from_secs(1),
+        )?;
+    }
+    Ok(())
+}
+
+/// After `stop`: records what the readers still deliver until every one has finished.
+fn drain(ctx: &NodeContext, rec: &mut Recorder) -> Result<(), NodeError> {
+    let mut first_err = None;
+    loop {
+        match rec.rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(m) => {
+                if let Err(e) = rec.handle(ctx, m) {
+                    first_err.get_or_insert(e);
+                }
+                continue;
+            }
+            Err(_) if rec.threads.iter().all(JoinHandle::is_finished) && rec.rx.is_empty() => {
+                break;
+            }
+            Err(_) => {}
+        }
+    }
+    for h in rec.threads.drain(..) {
+        if let Ok(Err(e)) = h.join() {
+            tracing::warn!("reader stopped with an error: {e}");
+        }
+    }
+    first_err.map_or(Ok(()), Err)
+}
