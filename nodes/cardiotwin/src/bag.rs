@@ -22,6 +22,25 @@ pub enum BagCommand {
     /// Publish a bag's messages back onto the bus, moved to a target session, with their
     /// recorded timing (or faster).
     Replay(ReplayArgs),
+    /// ECGs and biomarkers to CSV: `--topic ecg` writes one electrode set's twelve leads
+    /// (`t_ms,I,...,V6`, the format `cardiotwin delineate --csv` reads), `--topic diagnosis`
+    /// every set's per-lead measurements and decisions.
+    Export(ExportArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// The bag: an .mcap file, or a rosbag2 folder holding one.
+    pub file: PathBuf,
+    /// ecg or diagnosis.
+    #[arg(long)]
+    pub topic: String,
+    /// Electrode set id, for --topic ecg (0 is the baseline placement).
+    #[arg(long, default_value_t = 0)]
+    pub set: u32,
+    /// The CSV file to write.
+    #[arg(long)]
+    pub csv: PathBuf,
 }
 
 #[derive(Debug, clap::Args)]
@@ -79,6 +98,9 @@ pub struct ReplayArgs {
     /// Seconds to keep serving latched topics after the last message.
     #[arg(long, default_value_t = 1.0)]
     pub linger_s: f64,
+    /// Replay again from the start until interrupted (Ctrl-C).
+    #[arg(long = "loop")]
+    pub repeat: bool,
     /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -89,6 +111,7 @@ pub fn run(cmd: BagCommand) -> anyhow::Result<i32> {
         BagCommand::Info(a) => info(&a),
         BagCommand::Repair(a) => repair_cmd(&a),
         BagCommand::Replay(a) => replay_cmd(&a),
+        BagCommand::Export(a) => export(&a),
     }
 }
 
@@ -210,7 +233,15 @@ fn replay_cmd(a: &ReplayArgs) -> anyhow::Result<i32> {
         wait_for: a.wait_for.clone(),
         linger: Duration::from_secs_f64(a.linger_s),
     };
-    let report = replay(&file, &bus, &ro, &shutdown)?;
+    let mut report = replay(&file, &bus, &ro, &shutdown)?;
+    let mut rounds = 1u64;
+    while a.repeat && !report.interrupted && !shutdown.is_raised() {
+        report = replay(&file, &bus, &ro, &shutdown)?;
+        rounds += 1;
+    }
+    if rounds > 1 {
+        eprintln!("replayed {} {rounds} times", file.display());
+    }
     bus.close().context("replay: closing the bus")?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -235,4 +266,144 @@ fn replay_cmd(a: &ReplayArgs) -> anyhow::Result<i32> {
         );
     }
     Ok(if report.interrupted { 130 } else { 0 })
+}
+
+/// Collects the recorded EcgBlocks and Diagnoses of a bag.
+#[derive(Default)]
+struct Collect {
+    ecg: Vec<cardiotwin_msgs::EcgBlock>,
+    diagnosis: Vec<cardiotwin_msgs::Diagnosis>,
+    invalid: usize,
+}
+
+impl cardiotwin_node_recorder::read::BagVisitor for Collect {
+    fn message(
+        &mut self,
+        _channel: &cardiotwin_node_recorder::read::ChannelRec,
+        _header: &cardiotwin_node_recorder::read::MessageHeader,
+        data: &[u8],
+    ) -> Result<(), cardiotwin_node_recorder::BagError> {
+        use cardiotwin_msgs::{Diagnosis, EcgBlock, Message};
+        // JSON view channels and other types are not CDR of these schemas: skipped.
+        let Ok(schema) = cardiotwin_msgs::peek_schema(data) else {
+            return Ok(());
+        };
+        if schema == EcgBlock::schema_id() {
+            match EcgBlock::decode(data) {
+                Ok(b) => self.ecg.push(b),
+                Err(_) => self.invalid += 1,
+            }
+        } else if schema == Diagnosis::schema_id() {
+            match Diagnosis::decode(data) {
+                Ok(d) => self.diagnosis.push(d),
+                Err(_) => self.invalid += 1,
+            }
+        }
+        Ok(())
+    }
+}
+
+fn export(a: &ExportArgs) -> anyhow::Result<i32> {
+    use std::fmt::Write as _;
+    let file = mcap_file(&a.file)?;
+    let mut c = Collect::default();
+    let report = scan(&file, &mut c)?;
+    if c.invalid > 0 {
+        eprintln!(
+            "{}: {} recorded messages did not decode and were skipped",
+            file.display(),
+            c.invalid
+        );
+    }
+    let mut out = String::new();
+    let rows = match a.topic.as_str() {
+        "ecg" => {
+            let mut leads: Vec<String> = Vec::new();
+            let mut n = 0;
+            for b in &c.ecg {
+                let Some(si) = b.electrode_set_ids.iter().position(|&id| id == a.set) else {
+                    continue;
+                };
+                if leads.is_empty() {
+                    leads = b.leads.clone();
+                    let _ = writeln!(out, "t_ms,{}", leads.join(","));
+                }
+                anyhow::ensure!(
+                    b.leads == leads,
+                    "{}: EcgBlocks with different lead lists",
+                    file.display()
+                );
+                let dt_ms = 1000.0 / b.sample_rate_hz;
+                for k in 0..b.n_samples as usize {
+                    let mut line = format!("{}", b.t0_ms + k as f64 * dt_ms);
+                    for li in 0..leads.len() {
+                        let v = b
+                            .lead(si, li)
+                            .and_then(|l| l.get(k))
+                            .copied()
+                            .unwrap_or(f32::NAN);
+                        let _ = write!(line, ",{v}");
+                    }
+                    let _ = writeln!(out, "{line}");
+                    n += 1;
+                }
+            }
+            anyhow::ensure!(
+                n > 0,
+                "{}: no ECG samples of electrode set {} (the bag has {} EcgBlocks)",
+                file.display(),
+                a.set,
+                c.ecg.len()
+            );
+            n
+        }
+        "diagnosis" => {
+            let _ = writeln!(
+                out,
+                "electrode_set_id,lead,qrs_onset_ms,qrs_offset_ms,qrs_duration_ms,t_peak_ms,t_end_ms,tpte_ms,qt_ms,st_mv,t_amplitude_mv,st_elevation,qrs_prolonged,tpte_prolonged,flags"
+            );
+            let mut n = 0;
+            for d in &c.diagnosis {
+                for l in &d.leads {
+                    let _ = writeln!(
+                        out,
+                        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                        d.electrode_set_id,
+                        l.lead,
+                        l.qrs_onset_ms,
+                        l.qrs_offset_ms,
+                        l.qrs_duration_ms,
+                        l.t_peak_ms,
+                        l.t_end_ms,
+                        l.tpte_ms,
+                        l.qt_ms,
+                        l.st_mv,
+                        l.t_amplitude_mv,
+                        d.st_elevation,
+                        d.qrs_prolonged,
+                        d.tpte_prolonged,
+                        l.flags.join(";")
+                    );
+                    n += 1;
+                }
+            }
+            anyhow::ensure!(n > 0, "{}: no Diagnosis messages recorded", file.display());
+            n
+        }
+        other => anyhow::bail!("--topic {other}: expected ecg or diagnosis"),
+    };
+    std::fs::write(&a.csv, out).with_context(|| format!("writing {}", a.csv.display()))?;
+    println!(
+        "{} rows of {} from {}{} to {}",
+        rows,
+        a.topic,
+        file.display(),
+        if report.complete {
+            ""
+        } else {
+            " (unfinished bag)"
+        },
+        a.csv.display()
+    );
+    Ok(0)
 }

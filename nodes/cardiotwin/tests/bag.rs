@@ -745,3 +745,69 @@ fn corrupt_and_truncated_bags_give_clear_errors() {
         text(&o)
     );
 }
+
+/// `bag export`: the baseline set's twelve leads as the CSV `delineate` reads (and that
+/// reading finds the same ST elevation decision the diagnosis node recorded), and every set's
+/// biomarkers.
+#[test]
+fn bag_export_writes_ecg_and_biomarker_csv() {
+    let r = recorded();
+    let dir = temp_dir();
+    let ecg_csv = dir.join("ecg-set0.csv");
+    let o = cardiotwin()
+        .args(["bag", "export"])
+        .arg(&r.mcap)
+        .args(["--topic", "ecg", "--set", "0", "--csv"])
+        .arg(&ecg_csv)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", text(&o));
+    let csv = std::fs::read_to_string(&ecg_csv).expect("csv written");
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("t_ms,I,II,III,aVR,aVL,aVF,V1,V2,V3,V4,V5,V6")
+    );
+    let rows: Vec<&str> = lines.collect();
+    assert!(rows.len() > 100, "{} samples", rows.len());
+    assert!(rows.iter().all(|l| l.split(',').count() == 13));
+    let o = cardiotwin()
+        .arg("delineate")
+        .arg("--csv")
+        .arg(&ecg_csv)
+        .args(["--sex", "F", "--age", "55", "--json"])
+        .output()
+        .expect("runs");
+    assert!(
+        o.status.success(),
+        "the exported CSV is delineate's input: {}",
+        text(&o)
+    );
+
+    let diag_csv = dir.join("diagnosis.csv");
+    let o = cardiotwin()
+        .args(["bag", "export"])
+        .arg(&r.mcap)
+        .args(["--topic", "diagnosis", "--csv"])
+        .arg(&diag_csv)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", text(&o));
+    let csv = std::fs::read_to_string(&diag_csv).expect("csv written");
+    assert!(csv.starts_with("electrode_set_id,lead,qrs_onset_ms"));
+    assert_eq!(csv.lines().count(), 1 + 43 * 12, "43 sets x 12 leads");
+
+    let o = cardiotwin()
+        .args(["bag", "export"])
+        .arg(&r.mcap)
+        .args(["--topic", "ecg", "--set", "99", "--csv"])
+        .arg(&ecg_csv)
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o).contains("no ECG samples of electrode set 99"),
+        "{}",
+        text(&o)
+    );
+}

@@ -27,6 +27,14 @@ pub fn param_specs() -> Vec<ParamSpec> {
             AppliesAt::NextBeat,
             "age; -1: from the anatomy",
         ),
+        ParamSpec::f64(
+            "beat_start_ms",
+            0.0,
+            "ms",
+            (Some(-1.0), None),
+            AppliesAt::NextBeat,
+            "sim time where the delineated (final) beat starts, e.g. 2000 for the third beat at 1 Hz; -1: detect the last beat from the signal",
+        ),
     ]
 }
 
@@ -40,6 +48,7 @@ pub fn diagnose_set(
     t0_ms: f64,
     sex: Sex,
     age_years: f64,
+    beat_start_ms: f64,
     max_activation_ms: Option<f64>,
 ) -> Result<Diagnosis, NodeError> {
     let mut leads = BTreeMap::new();
@@ -59,7 +68,15 @@ pub fn diagnose_set(
         &ecg,
         sex,
         age_years,
-        cardiotwin_clinical::BeatSelection::Last,
+        // A simulation knows where its beats start: the protocol, not a QRS detector, picks the
+        // beat (as the paper delineates the last paced beat).
+        if beat_start_ms >= 0.0 {
+            cardiotwin_clinical::BeatSelection::From {
+                start_ms: beat_start_ms,
+            }
+        } else {
+            cardiotwin_clinical::BeatSelection::Last
+        },
         max_activation_ms,
     )
     .map_err(|e| NodeError::Compute(format!("electrode set {set_id}: {e}")))?;
@@ -187,7 +204,15 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         if block.final_block {
             let mut stemi = 0;
             for (&id, set) in &traces {
-                let mut d = diagnose_set(id, set, t0_ms, sex, age, max_activation)?;
+                let mut d = diagnose_set(
+                    id,
+                    set,
+                    t0_ms,
+                    sex,
+                    age,
+                    ctx.params.f64("beat_start_ms"),
+                    max_activation,
+                )?;
                 stemi += usize::from(d.st_elevation);
                 out.publish(&mut d)?;
             }
