@@ -286,3 +286,27 @@ fn zenoh_config_file_is_read_and_bad_files_are_named() {
     drop(t);
     assert!(listening, "the file's listen endpoint was not used");
 }
+
+/// A node's last message before it exits reaches a subscriber that is waiting for it (on
+/// iceoryx2 a subscriber cannot take samples of a publisher that is gone, so the publisher
+/// keeps its memory briefly after its last send). Repeated to catch the race.
+#[test]
+fn last_message_of_an_exiting_node_is_not_lost_on_iceoryx2() {
+    use cardiotwin_msgs::NodeStatus;
+    let opts = NodeOptions::new(&unique_session("last"), TransportKind::Iceoryx2);
+    let transport = open_transport(&opts, "test-sub").expect("transport");
+    let bus = Bus::new(transport, &opts.session, "test-sub").expect("bus");
+    let mut sub = bus.subscriber::<NodeStatus>().expect("subscriber");
+    for round in 0..5 {
+        let mut peer = Command::new(env!("CARGO_BIN_EXE_bus-peer"))
+            .args(peer_args(&opts, &["--publish-once"]))
+            .spawn()
+            .expect("peer runs");
+        let got = sub.recv(Duration::from_secs(10)).expect("recv");
+        let status = peer.wait().expect("peer exits");
+        assert!(status.success(), "round {round}: peer failed");
+        let m = got
+            .unwrap_or_else(|| panic!("round {round}: the exiting node's last message was lost"));
+        assert_eq!(m.message, "last words");
+    }
+}

@@ -21,6 +21,10 @@ struct Args {
     /// Only these topics (default: all).
     #[arg(long)]
     topic: Vec<String>,
+    /// Instead of listening: publish one NodeStatus on `status` and exit at once (a node's
+    /// last message before it exits must still reach its subscribers).
+    #[arg(long)]
+    publish_once: bool,
     /// Keep receiving this long after every topic was seen.
     #[arg(long, default_value_t = 0)]
     linger_ms: u64,
@@ -61,6 +65,18 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let transport = open_transport(&args.node, "bus-peer").context("opening the transport")?;
     let bus = Bus::new(transport, &args.node.session, "bus-peer")?;
+    if args.publish_once {
+        let mut p = bus.publisher::<NodeStatus>()?;
+        let mut last = NodeStatus {
+            node: "bus-peer".into(),
+            state: "done".into(),
+            message: "last words".into(),
+            ..NodeStatus::default()
+        };
+        p.publish(&mut last)?;
+        bus.close()?;
+        return Ok(());
+    }
     let topics: Vec<String> = if args.topic.is_empty() {
         ALL_TOPICS.iter().map(|s| s.to_string()).collect()
     } else {

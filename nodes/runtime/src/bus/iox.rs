@@ -121,6 +121,7 @@ impl Transport for IceoryxTransport {
             .map_err(|e| err("create notifier", &topic.key, format!("{e:?}")))?;
         Ok(Box::new(IoxPublisher {
             key: topic.key.clone(),
+            last_send: None,
             publisher,
             notifier,
             _services: (pubsub, event),
@@ -169,6 +170,7 @@ fn wait_for_slow_subscriber(
 
 struct IoxPublisher {
     key: String,
+    last_send: Option<Instant>,
     publisher: iceoryx2::port::publisher::Publisher<Svc, [u8], ()>,
     notifier: iceoryx2::port::notifier::Notifier<Svc>,
     _services: (PubSub, EventFactory),
@@ -200,6 +202,7 @@ impl RawPublisher for IoxPublisher {
         self.notifier
             .notify()
             .map_err(|e| err("notify", &self.key, format!("{e:?}")))?;
+        self.last_send = Some(Instant::now());
         Ok(())
     }
 
@@ -211,6 +214,23 @@ impl RawPublisher for IoxPublisher {
             .notify()
             .map_err(|e| err("notify", &self.key, format!("{e:?}")))?;
         Ok(())
+    }
+}
+
+/// A subscriber cannot take samples of a publisher that is gone: a node that exits right
+/// after its last message (the diagnosis of the final beat) would lose it. A publisher that
+/// sent within the last [`LAST_MESSAGE_LINGER`] keeps its shared memory that long, so woken
+/// subscribers take what it sent.
+pub const LAST_MESSAGE_LINGER: Duration = Duration::from_millis(250);
+
+impl Drop for IoxPublisher {
+    fn drop(&mut self) {
+        if let Some(t) = self.last_send {
+            let left = LAST_MESSAGE_LINGER.saturating_sub(t.elapsed());
+            if !left.is_zero() {
+                std::thread::sleep(left);
+            }
+        }
     }
 }
 
