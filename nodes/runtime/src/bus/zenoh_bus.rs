@@ -221,24 +221,20 @@ impl Transport for ZenohTransport {
             })
             .wait()
             .map_err(|e| err("declare subscriber", &topic.key, e))?;
-        if topic.qos.latched {
-            let key = topic.key.clone();
-            self.session
-                .get(topic.key.clone())
-                .callback(move |reply| match reply.result() {
-                    Ok(sample) => {
-                        let _ = tx.send(sample.payload().to_bytes().into_owned());
-                    }
-                    Err(e) => tracing::debug!(topic = %key, "latched query error: {:?}", e.payload().to_bytes()),
-                })
-                .timeout(Duration::from_secs(5))
-                .wait()
-                .map_err(|e| err("query latched value", &topic.key, e))?;
-        }
+        let latched = if topic.qos.latched {
+            query_latched(&self.session, &topic.key, &tx)?;
+            Some(LatchedQuery {
+                session: self.session.clone(),
+                tx,
+                last_query: std::time::Instant::now(),
+            })
+        } else {
+            None
+        };
         Ok(Box::new(ZenohSubscriber {
             key: topic.key.clone(),
             rx,
-            latched: topic.qos.latched,
+            latched,
             last: None,
             _subscriber: subscriber,
         }))
@@ -272,10 +268,45 @@ impl RawPublisher for ZenohPublisher {
     }
 }
 
+/// Asks the latched topic's queryable for its last value; replies join the live samples.
+fn query_latched(
+    session: &zenoh::Session,
+    key: &str,
+    tx: &Sender<Vec<u8>>,
+) -> Result<(), BusError> {
+    let tx = tx.clone();
+    let k = key.to_string();
+    session
+        .get(key.to_string())
+        .callback(move |reply| match reply.result() {
+            Ok(sample) => {
+                let _ = tx.send(sample.payload().to_bytes().into_owned());
+            }
+            Err(e) => {
+                tracing::debug!(topic = %k, "latched query error: {:?}", e.payload().to_bytes())
+            }
+        })
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .map_err(|e| err("query latched value", key, e))
+}
+
+/// A latched subscriber asks again until it has a value: its first query can go out before
+/// the publisher's queryable is reachable, and the one live sample before the subscription has
+/// propagated, so a single query could miss the value for good.
+struct LatchedQuery {
+    session: zenoh::Session,
+    tx: Sender<Vec<u8>>,
+    last_query: std::time::Instant,
+}
+
+/// How often a latched subscriber without a value asks again.
+const LATCHED_REQUERY: Duration = Duration::from_millis(500);
+
 struct ZenohSubscriber {
     key: String,
     rx: Receiver<Vec<u8>>,
-    latched: bool,
+    latched: Option<LatchedQuery>,
     /// On latched topics the live sample and the query reply may both arrive: deliver once.
     last: Option<Vec<u8>>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
@@ -289,10 +320,22 @@ impl RawSubscriber for ZenohSubscriber {
     ) -> Result<bool, BusError> {
         let deadline = std::time::Instant::now() + timeout;
         loop {
+            if self.last.is_none()
+                && let Some(q) = self.latched.as_mut()
+                && q.last_query.elapsed() >= LATCHED_REQUERY
+            {
+                q.last_query = std::time::Instant::now();
+                query_latched(&q.session, &self.key, &q.tx)?;
+            }
             let left = deadline.saturating_duration_since(std::time::Instant::now());
-            match self.rx.recv_timeout(left) {
+            let wait = if self.latched.is_some() && self.last.is_none() {
+                left.min(LATCHED_REQUERY)
+            } else {
+                left
+            };
+            match self.rx.recv_timeout(wait) {
                 Ok(p) => {
-                    if self.latched {
+                    if self.latched.is_some() {
                         if self.last.as_deref() == Some(&p[..]) {
                             continue;
                         }
@@ -301,6 +344,7 @@ impl RawSubscriber for ZenohSubscriber {
                     on_payload(&p);
                     return Ok(true);
                 }
+                Err(RecvTimeoutError::Timeout) if std::time::Instant::now() < deadline => {}
                 Err(RecvTimeoutError::Timeout) => return Ok(false),
                 Err(RecvTimeoutError::Disconnected) => {
                     return Err(err("receive", &self.key, "session closed"));
