@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::Context;
-use cardiotwin_launcher::{LaunchFile, NodeSpec, RunOptions, Transport, run_session};
+use cardiotwin_launcher::{LaunchFile, NodeSpec, Role, RunOptions, Transport, run_session};
 use cardiotwin_runtime::{
     NodeContext, NodeError, NodeOptions, NodeProgress, NodeState, ParamSpec, ShutdownFlag,
     open_transport,
@@ -20,6 +20,7 @@ pub const NODE_KINDS: &[&str] = &[
     "recorder",
     "control",
     "worker",
+    "liveview",
 ];
 
 #[derive(Debug, clap::Args)]
@@ -30,6 +31,12 @@ pub struct DemoArgs {
     /// Session id on the bus (default: the launch file's session name).
     #[arg(long)]
     pub session: Option<String>,
+    /// Serve the session live to Foxglove: adds a `liveview` node on HOST:PORT (default
+    /// 127.0.0.1:8765) and has sweep workers stream their running heart. In Foxglove: Open
+    /// connection, Foxglove WebSocket, ws://localhost:8765; import
+    /// bags/foxglove-layout.json for the panels.
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub live_view: Option<String>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -43,6 +50,12 @@ pub struct LaunchArgs {
     /// different ids never see each other's messages.
     #[arg(long)]
     pub session: Option<String>,
+    /// Serve the session live to Foxglove: adds a `liveview` node on HOST:PORT (default
+    /// 127.0.0.1:8765) and has sweep workers stream their running heart. In Foxglove: Open
+    /// connection, Foxglove WebSocket, ws://localhost:8765; import
+    /// bags/foxglove-layout.json for the panels.
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub live_view: Option<String>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -52,7 +65,8 @@ pub struct NodeArgs {
     #[command(subcommand)]
     pub introspect: Option<crate::introspect::NodeCommand>,
     /// Node kind: anatomy, electrodes, solver, ecg, diagnosis, recorder, control (runs a
-    /// sweep) or worker (runs the sweep jobs it is given).
+    /// sweep), worker (runs the sweep jobs it is given) or liveview (serves the session to
+    /// Foxglove on ws://127.0.0.1:8765).
     #[arg(required = true)]
     pub kind: Option<String>,
     #[command(flatten)]
@@ -66,7 +80,10 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<i32> {
         "{}: not found; run the demo from the repository root (it also reads launch_configs/demo-sweep.toml and writes bags/)",
         path.display()
     );
-    let launch = LaunchFile::load(path, NODE_KINDS)?;
+    let mut launch = LaunchFile::load(path, NODE_KINDS)?;
+    if let Some(at) = &args.live_view {
+        add_live_view(&mut launch, at)?;
+    }
     let code = supervise(&launch, args.json, args.session.as_deref())?;
     if !args.json {
         print_sweep_summaries(&launch);
@@ -103,12 +120,54 @@ fn print_sweep_summaries(launch: &LaunchFile) {
 }
 
 pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
-    let launch = LaunchFile::load(&args.file, NODE_KINDS)?;
+    let mut launch = LaunchFile::load(&args.file, NODE_KINDS)?;
+    if let Some(at) = &args.live_view {
+        add_live_view(&mut launch, at)?;
+    }
     let code = supervise(&launch, args.json, args.session.as_deref())?;
     if !args.json {
         print_sweep_summaries(&launch);
     }
     Ok(code)
+}
+
+/// How often a sweep worker sends its running heart when the session has a live view.
+const WORKER_LIVE_VIEW_HZ: f64 = 10.0;
+
+/// `--live-view HOST:PORT`: a `liveview` node serving the session, and sweep workers that
+/// stream their running heart to it (unless the launch file sets `live_view_hz` itself).
+pub fn add_live_view(launch: &mut LaunchFile, at: &str) -> anyhow::Result<()> {
+    let (host, port) = at
+        .rsplit_once(':')
+        .with_context(|| format!("--live-view {at:?}: expected HOST:PORT, e.g. 127.0.0.1:8765"))?;
+    let port: u16 = port.parse().with_context(|| {
+        format!("--live-view {at:?}: the port must be a number from 0 to 65535")
+    })?;
+    anyhow::ensure!(
+        !host.is_empty(),
+        "--live-view {at:?}: expected HOST:PORT, e.g. 127.0.0.1:8765"
+    );
+    anyhow::ensure!(
+        launch.nodes.iter().all(|n| n.name != "liveview"),
+        "--live-view: the launch file already has a node named liveview"
+    );
+    for n in launch.nodes.iter_mut().filter(|n| n.kind == "worker") {
+        n.params
+            .entry("live_view_hz")
+            .or_insert(toml::Value::Float(WORKER_LIVE_VIEW_HZ));
+    }
+    let mut params = toml::Table::new();
+    params.insert("address".into(), toml::Value::String(host.to_string()));
+    params.insert("port".into(), toml::Value::Integer(i64::from(port)));
+    launch.nodes.push(NodeSpec {
+        name: "liveview".into(),
+        kind: "liveview".into(),
+        role: Role::Service,
+        zenoh_listen: None,
+        zenoh_connect: None,
+        params,
+    });
+    Ok(())
 }
 
 fn supervise(launch: &LaunchFile, json: bool, session: Option<&str>) -> anyhow::Result<i32> {
@@ -179,6 +238,7 @@ fn specs(kind: &str) -> Option<Vec<ParamSpec>> {
         "recorder" => cardiotwin_node_recorder::param_specs(),
         "control" => cardiotwin_node_control::control_param_specs(),
         "worker" => cardiotwin_node_control::worker_param_specs(),
+        "liveview" => cardiotwin_node_liveview::param_specs(),
         _ => return None,
     })
 }
@@ -204,6 +264,7 @@ pub fn run_node(kind: &str, opts: &NodeOptions, shutdown: ShutdownFlag) -> anyho
         "recorder" => cardiotwin_node_recorder::run(&mut ctx),
         "control" => cardiotwin_node_control::run_control(&mut ctx),
         "worker" => cardiotwin_node_control::run_worker(&mut ctx),
+        "liveview" => cardiotwin_node_liveview::run(&mut ctx),
         _ => cardiotwin_node_diagnosis::run(&mut ctx),
     };
     if let Err(e) = &result {

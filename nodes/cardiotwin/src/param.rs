@@ -6,9 +6,9 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use cardiotwin_msgs::{Header, NodeStatus, ParamAck, ParamChange, Params};
+use cardiotwin_msgs::{NodeStatus, Params};
 use cardiotwin_runtime::bus::Bus;
-use cardiotwin_runtime::{NodeOptions, open_transport};
+use cardiotwin_runtime::{NodeOptions, ParamClient, open_transport};
 
 #[derive(Debug, clap::Subcommand)]
 pub enum ParamCommand {
@@ -176,49 +176,30 @@ fn set(a: &SetArgs) -> anyhow::Result<i32> {
     let bus = join(&a.bus)?;
     let value: serde_json::Value = serde_json::from_str(&a.value)
         .unwrap_or_else(|_| serde_json::Value::from(a.value.as_str()));
-    let mut acks = bus.subscriber::<ParamAck>()?;
-    let mut changes = bus.publisher::<ParamChange>()?;
-    let now_ns = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0);
-    let request_id = now_ns ^ (u64::from(std::process::id()) << 40);
-    let mut change = ParamChange {
-        header: Header::default(),
-        target_node: a.target.clone(),
-        name: a.param.clone(),
-        value_json: value.to_string(),
-        request_id,
+    let mut client = ParamClient::new(&bus)?;
+    let Some(ack) = client.set(
+        &a.target,
+        &a.param,
+        &value,
+        Duration::from_secs_f64(a.timeout_s),
+    )?
+    else {
+        bail!(
+            "no node {:?} in session {:?} answered within {} s",
+            a.target,
+            a.bus.session,
+            a.timeout_s
+        );
     };
-    let deadline = Instant::now() + Duration::from_secs_f64(a.timeout_s);
-    let mut next_send = Instant::now();
-    // Resent every half second until answered: the change topic is not latched, and a node
-    // that joins a moment later must still get it. Nodes apply a request id once.
-    while Instant::now() < deadline {
-        if Instant::now() >= next_send {
-            changes.publish(&mut change)?;
-            next_send = Instant::now() + Duration::from_millis(500);
-        }
-        if let Some(ack) = acks.recv(Duration::from_millis(50))?
-            && ack.request_id == request_id
-        {
-            if a.json {
-                println!("{}", serde_json::to_string_pretty(&ack)?);
-            } else if ack.accepted {
-                println!(
-                    "{}.{} = {}: accepted, applies at {}",
-                    ack.node, ack.name, change.value_json, ack.applies_at
-                );
-            } else {
-                println!("{}.{}: refused: {}", ack.node, ack.name, ack.reason);
-            }
-            return Ok(if ack.accepted { 0 } else { 1 });
-        }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&ack)?);
+    } else if ack.accepted {
+        println!(
+            "{}.{} = {}: accepted, applies at {}",
+            ack.node, ack.name, value, ack.applies_at
+        );
+    } else {
+        println!("{}.{}: refused: {}", ack.node, ack.name, ack.reason);
     }
-    bail!(
-        "no node {:?} in session {:?} answered within {} s",
-        a.target,
-        a.bus.session,
-        a.timeout_s
-    )
+    Ok(if ack.accepted { 0 } else { 1 })
 }

@@ -164,7 +164,7 @@ fn one_job(spec: &SweepSpec, i: usize, json: bool) -> anyhow::Result<i32> {
         })
     };
     let worker = format!("job-{i}");
-    let outcome = run_job(job, &worker, &cancel, &|_, _| {});
+    let outcome = run_job(job, &worker, &cancel, &|_, _| {}, &mut ());
     cancel.store(true, Ordering::Relaxed);
     let _ = watcher.join();
     let (result, _) = outcome?;

@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use cardiotwin_clinical::Sex;
-use cardiotwin_msgs::{ActivationMap, Diagnosis, EcgBlock, Header};
+use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, Header};
 use cardiotwin_node_diagnosis::RunTraces;
 use cardiotwin_node_ecg::EcgStream;
 use cardiotwin_node_solver::SolverRun;
@@ -125,12 +125,22 @@ fn set_result(d: &Diagnosis, name: &str) -> SetResult {
 /// Progress of a running job: the fraction done and what it is doing.
 pub type ProgressFn<'a> = dyn Fn(f64, &str) + Sync + 'a;
 
+/// Sees a job's heart while it runs: a worker streams it to a live view. `()` watches nothing.
+pub trait JobWatch {
+    fn anatomy(&mut self, _anatomy: &Anatomy, _sets: &ElectrodeSets) {}
+    fn frame(&mut self, _t_ms: f64, _beat: u32, _final_frame: bool, _vm_mv: &[f32]) {}
+    fn activation(&mut self, _map: &ActivationMap) {}
+}
+
+impl JobWatch for () {}
+
 /// Runs a job; `cancel` stops it between frames (then the error is [`SweepError::Cancelled`]).
 pub fn run_job(
     job: &Job,
     worker: &str,
     cancel: &AtomicBool,
     progress: &ProgressFn<'_>,
+    watch: &mut dyn JobWatch,
 ) -> Result<(JobResult, JobMessages), SweepError> {
     let started = Instant::now();
     let fail = |e: NodeError| SweepError::Job {
@@ -147,6 +157,7 @@ pub fn run_job(
         &electrodes.string("transforms"),
     )
     .map_err(fail)?;
+    watch.anatomy(&anatomy, &sets);
     progress(0.0, "pre-pacing the cells");
     let mut run = SolverRun::new(&anatomy, &job.store("solver")?).map_err(fail)?;
     progress(0.0, "building the lead fields");
@@ -169,6 +180,7 @@ pub fn run_job(
             message: e.to_string(),
         })?;
         run.sim.write_vm_mv(&mut vm);
+        watch.frame(t, run.beat_at(t), k == frames, &vm);
         if let Some(block) = stream.push(t, &vm, k == frames).map_err(fail)? {
             traces.add(&block).map_err(fail)?;
             messages.ecg.push(block);
@@ -190,6 +202,7 @@ pub fn run_job(
         activation_ms: run.sim.activation_times_ms().to_vec(),
         repolarisation_ms: run.sim.repolarisation_times_ms().to_vec(),
     };
+    watch.activation(&activation);
     let max_activation = cardiotwin_node_diagnosis::max_activation_ms(&activation);
     let diagnosis = job.store("diagnosis")?;
     let sex_text = match diagnosis.string("sex") {

@@ -19,12 +19,15 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use cardiotwin_msgs::{Diagnosis, EcgBlock, NodeStatus, SweepCommand};
+use cardiotwin_msgs::{
+    ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, NodeStatus, SweepCommand, VmFrame,
+};
 use cardiotwin_runtime::{
-    AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec,
+    AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, Publisher,
 };
 use serde::{Deserialize, Serialize};
 
+use job::JobWatch;
 pub use job::{JobResult, run_job};
 pub use spec::{Job, Scenario, SweepSpec};
 pub use store::{ResultStore, TableSummary};
@@ -118,12 +121,101 @@ pub fn control_param_specs() -> Vec<ParamSpec> {
 }
 
 pub fn worker_param_specs() -> Vec<ParamSpec> {
-    vec![ParamSpec::bool(
-        "publish_results",
-        true,
-        AppliesAt::NextStep,
-        "also publish each job's EcgBlocks and Diagnoses (for a recorder)",
-    )]
+    vec![
+        ParamSpec::bool(
+            "publish_results",
+            true,
+            AppliesAt::NextStep,
+            "also publish each job's EcgBlocks and Diagnoses (for a recorder)",
+        ),
+        ParamSpec::f64(
+            "live_view_hz",
+            0.0,
+            "Hz",
+            (Some(0.0), Some(60.0)),
+            AppliesAt::NextStep,
+            "stream the running job's heart for a live view: its anatomy, electrodes, activation map and at most this many Vm frames a second (0: off)",
+        ),
+    ]
+}
+
+/// A worker's [`JobWatch`]: publishes the running job's heart on the session's anatomy,
+/// electrodes, vm and activation topics, so a live view follows it. A publisher that cannot
+/// open (iceoryx2 allows two publishers of a large topic) turns streaming off with a warning;
+/// the job itself never fails for it.
+struct LiveStream {
+    interval: Duration,
+    last_frame: Option<Instant>,
+    anatomy: Publisher<Anatomy>,
+    electrodes: Publisher<ElectrodeSets>,
+    vm: Publisher<VmFrame>,
+    activation: Publisher<ActivationMap>,
+    off: bool,
+}
+
+impl LiveStream {
+    /// The publishers for one job, or `None` (with a warning) when they cannot open.
+    fn open(bus: &cardiotwin_runtime::Bus, hz: f64) -> Option<Self> {
+        let open = || -> Result<Self, BusError> {
+            Ok(Self {
+                interval: Duration::from_secs_f64(1.0 / hz.max(0.01)),
+                last_frame: None,
+                anatomy: bus.publisher()?,
+                electrodes: bus.publisher()?,
+                vm: bus.publisher()?,
+                activation: bus.publisher()?,
+                off: false,
+            })
+        };
+        open()
+            .inspect_err(|e| tracing::warn!("live view streaming off for this job: {e}"))
+            .ok()
+    }
+
+    fn stop(&mut self, e: &BusError) {
+        tracing::warn!("live view streaming off for this job: {e}");
+        self.off = true;
+    }
+}
+
+impl JobWatch for LiveStream {
+    fn anatomy(&mut self, anatomy: &Anatomy, sets: &ElectrodeSets) {
+        if self.off {
+            return;
+        }
+        let r = self
+            .anatomy
+            .publish(&mut anatomy.clone())
+            .and_then(|()| self.electrodes.publish(&mut sets.clone()));
+        if let Err(e) = r {
+            self.stop(&e);
+        }
+    }
+
+    fn frame(&mut self, t_ms: f64, beat: u32, final_frame: bool, vm_mv: &[f32]) {
+        let due = self.last_frame.is_none_or(|t| t.elapsed() >= self.interval);
+        if self.off || !(due || final_frame) {
+            return;
+        }
+        self.last_frame = Some(Instant::now());
+        let r = self
+            .vm
+            .publish_vm_with(t_ms, beat, final_frame, vm_mv.len(), &mut |out| {
+                out.copy_from_slice(vm_mv);
+            });
+        if let Err(e) = r {
+            self.stop(&e);
+        }
+    }
+
+    fn activation(&mut self, map: &ActivationMap) {
+        if self.off {
+            return;
+        }
+        if let Err(e) = self.activation.publish(&mut map.clone()) {
+            self.stop(&e);
+        }
+    }
 }
 
 /// What happened during a sweep, for a progress bar or a log.
@@ -589,8 +681,14 @@ pub fn run_worker(ctx: &mut NodeContext) -> Result<(), NodeError> {
                 ..NodeProgress::default()
             },
         )?;
+        let hz = ctx.params.f64("live_view_hz");
+        let live = (hz > 0.0).then(|| LiveStream::open(&ctx.bus, hz)).flatten();
+        let (job_ref, name_ref, cancel_ref, progress_ref) = (&job, &name, &cancel, &progress);
         let outcome = std::thread::scope(|scope| -> Result<_, NodeError> {
-            let handle = scope.spawn(|| run_job(&job, &name, &cancel, &progress));
+            let handle = scope.spawn(move || match live {
+                Some(mut live) => run_job(job_ref, name_ref, cancel_ref, progress_ref, &mut live),
+                None => run_job(job_ref, name_ref, cancel_ref, progress_ref, &mut ()),
+            });
             while !handle.is_finished() {
                 if ctx.should_stop() {
                     cancel.store(true, Ordering::Relaxed);

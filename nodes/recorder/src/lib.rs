@@ -34,9 +34,7 @@ use std::time::Duration;
 
 use cardiotwin_msgs::cdr::CdrReader;
 use cardiotwin_msgs::vm_frame::VmFrameView;
-use cardiotwin_msgs::{
-    ActivationMap, Anatomy, Cdr, EcgBlock, ElectrodeSets, Header, Message, NodeStatus, Params,
-};
+use cardiotwin_msgs::{Cdr, Header, Message, NodeStatus, Params};
 use cardiotwin_runtime::bus::{RawSubscriber, wall_time_ns};
 use cardiotwin_runtime::{
     AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec,
@@ -124,11 +122,27 @@ fn list(s: &str) -> Vec<String> {
         .collect()
 }
 
-/// A payload as the reader thread received it.
-struct Incoming {
-    sub: usize,
-    log_time: u64,
-    bytes: Vec<u8>,
+/// A payload as a reader thread received it.
+#[derive(Debug)]
+pub struct Incoming {
+    /// Which subscription, as given to [`spawn_reader`].
+    pub sub: usize,
+    /// Unix time of receipt, ns.
+    pub log_time: u64,
+    pub bytes: Vec<u8>,
+}
+
+/// Decides, before the copy, whether a received payload is kept.
+pub type KeepFn = Box<dyn FnMut(&[u8]) -> bool + Send>;
+
+/// A reader filter that keeps one VmFrame in `stride` (and the final one): frames are large
+/// and most are dropped.
+pub fn keep_vm_stride(stride: u64) -> KeepFn {
+    Box::new(move |bytes| {
+        VmFrameView::parse(bytes)
+            .map(|v| v.final_frame || v.header.sequence.is_multiple_of(stride))
+            .unwrap_or(true)
+    })
 }
 
 /// One subscription: its topic, type, and the MCAP channel it is recorded on (none for the
@@ -139,13 +153,14 @@ struct Sub {
     channel: Option<u16>,
 }
 
-/// Receives on one subscriber until `stop`, then drains what is already queued.
-fn spawn_reader(
+/// Receives on one subscriber until `stop`, then drains what is already queued; `keep`, if
+/// given, drops payloads before they are copied.
+pub fn spawn_reader(
     sub: usize,
     mut raw: Box<dyn RawSubscriber>,
     tx: Sender<Incoming>,
     stop: Arc<AtomicBool>,
-    vm_stride: Option<u64>,
+    mut keep: Option<KeepFn>,
 ) -> JoinHandle<Result<(), BusError>> {
     std::thread::spawn(move || {
         loop {
@@ -156,14 +171,10 @@ fn spawn_reader(
                 Duration::from_millis(100)
             };
             let got = raw.recv_with(timeout, &mut |bytes| {
-                if let Some(stride) = vm_stride {
-                    // Decimate here, before the copy: frames are large and most are dropped.
-                    let keep = VmFrameView::parse(bytes)
-                        .map(|v| v.final_frame || v.header.sequence.is_multiple_of(stride))
-                        .unwrap_or(true);
-                    if !keep {
-                        return;
-                    }
+                if let Some(keep) = &mut keep
+                    && !keep(bytes)
+                {
+                    return;
                 }
                 let _ = tx.send(Incoming {
                     sub,
@@ -182,6 +193,8 @@ fn spawn_reader(
 struct Recorder {
     bag: BagWriter,
     views: Option<views::Views>,
+    /// View topic -> its JSON channel in the bag.
+    view_channels: BTreeMap<String, u16>,
     subs: Vec<Sub>,
     threads: Vec<JoinHandle<Result<(), BusError>>>,
     tx: Sender<Incoming>,
@@ -233,7 +246,7 @@ impl Recorder {
             raw,
             self.tx.clone(),
             self.stop.clone(),
-            vm_stride,
+            vm_stride.map(keep_vm_stride),
         ));
         Ok(())
     }
@@ -298,31 +311,38 @@ impl Recorder {
             _ => {}
         }
         if let Some(v) = &mut self.views {
-            let t = m.log_time;
-            let r = match type_name {
-                "Anatomy" => Anatomy::decode(&m.bytes)
-                    .ok()
-                    .map(|a| v.on_anatomy(&mut self.bag, &a, t)),
-                "ElectrodeSets" => ElectrodeSets::decode(&m.bytes)
-                    .ok()
-                    .map(|e| v.on_electrodes(&mut self.bag, &e, t)),
-                "ActivationMap" => ActivationMap::decode(&m.bytes)
-                    .ok()
-                    .map(|a| v.on_activation(&mut self.bag, &a, t)),
-                "VmFrame" => VmFrameView::parse(&m.bytes)
-                    .ok()
-                    .map(|f| v.on_vm(&mut self.bag, &f, t)),
-                "EcgBlock" => EcgBlock::decode(&m.bytes)
-                    .ok()
-                    .map(|b| v.on_ecg(&mut self.bag, &b, t)),
-                _ => None,
-            };
-            if let Some(r) = r {
-                r.map_err(bag_err)?;
+            let out = views::view_messages(v, type_name, &m.bytes, m.log_time, &|_| true);
+            for msg in out {
+                self.write_view(&msg)?;
             }
         }
         tracing::trace!(topic, "recorded");
         Ok(())
+    }
+
+    /// Writes one view message on its JSON channel, adding the channel the first time.
+    fn write_view(&mut self, m: &views::ViewMessage) -> Result<(), NodeError> {
+        let channel = match self.view_channels.get(&m.topic) {
+            Some(c) => *c,
+            None => {
+                let schema = views::schema_of(m.schema_name).unwrap_or_default();
+                let c = self
+                    .bag
+                    .add_json_channel(&m.topic, m.schema_name, &schema)
+                    .map_err(bag_err)?;
+                self.view_channels.insert(m.topic.clone(), c);
+                c
+            }
+        };
+        self.bag
+            .write(
+                channel,
+                m.sequence,
+                m.log_time_ns,
+                m.log_time_ns,
+                m.json.as_bytes(),
+            )
+            .map_err(bag_err)
     }
 
     fn note_invalid(&mut self, topic: &str, why: &str) {
@@ -439,8 +459,18 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     }
     bag.write_metadata("session", session_meta)
         .map_err(bag_err)?;
+    let mut view_channels = BTreeMap::new();
     let views = if want_views {
-        Some(views::Views::new(&mut bag, heart_vm_stride).map_err(bag_err)?)
+        let v = views::Views::new(heart_vm_stride, views::EcgPlots::Baseline);
+        // The fixed view channels exist from the start, so every bag of a session has them.
+        for (topic, schema_name) in v.topics() {
+            let schema = views::schema_of(schema_name).unwrap_or_default();
+            let c = bag
+                .add_json_channel(&topic, schema_name, &schema)
+                .map_err(bag_err)?;
+            view_channels.insert(topic, c);
+        }
+        Some(v)
     } else {
         None
     };
@@ -448,6 +478,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let mut rec = Recorder {
         bag,
         views,
+        view_channels,
         subs: Vec::new(),
         threads: Vec::new(),
         tx,

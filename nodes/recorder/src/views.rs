@@ -1,30 +1,38 @@
-//! Views that Foxglove renders without plugins, written beside the CDR channels of a plain
-//! MCAP bag: JSON messages with `jsonschema` schemas, two of them Foxglove's own well-known
-//! types (recognised by schema name).
+//! Views that Foxglove renders without plugins: JSON messages with `jsonschema` schemas, three
+//! of them Foxglove's own well-known types (recognised by schema name). The recorder writes
+//! them beside the CDR channels of a plain MCAP bag; the live view serves the same messages
+//! over Foxglove's WebSocket protocol. [`Views`] turns bus messages into [`ViewMessage`]s and
+//! knows nothing of where they go.
 //!
 //! - `/cardiotwin/ecg_plot`: one message per ECG sample of the baseline electrode set, with a
 //!   numeric field per lead (`I`, `II`, ..., `V6`) and the sample's simulated time `t_ms`, so a
 //!   Plot panel plots `/cardiotwin/ecg_plot.V2` against `.t_ms` (or against log time).
+//!   With [`EcgPlots::EverySet`] each electrode set also gets `/cardiotwin/ecg_plot/<set>`.
 //! - `/cardiotwin/heart`: `foxglove.PointCloud` of the anatomy's cells (metres, frame `heart`)
 //!   with float fields `activation_ms` (NaN until an ActivationMap arrives) and `vm_mv` (from
 //!   recorded VmFrames; NaN before the first), so the 3D panel colours by either.
 //! - `/cardiotwin/electrodes_scene`: `foxglove.SceneUpdate` with a labelled sphere per electrode of
 //!   the baseline placement.
+//! - `/cardiotwin/diagnosis_log`: `foxglove.Log`, a line per Diagnosis (warning when the ST
+//!   elevation criteria are met), for the Log panel.
 //!
 //! rosbags refuses a file that holds a JSON channel, so these views are never written into the
 //! rosbag2 layout.
 
 use cardiotwin_msgs::vm_frame::VmFrameView;
-use cardiotwin_msgs::{ActivationMap, Anatomy, EcgBlock, ElectrodeSets};
+use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, Message};
 use serde_json::{Value, json};
-
-use crate::bag::BagWriter;
-use crate::error::BagError;
 
 pub const ECG_PLOT_TOPIC: &str = "/cardiotwin/ecg_plot";
 pub const HEART_TOPIC: &str = "/cardiotwin/heart";
 /// Not `/cardiotwin/electrodes`: that is the recorded ElectrodeSets channel itself.
 pub const ELECTRODES_TOPIC: &str = "/cardiotwin/electrodes_scene";
+pub const DIAGNOSIS_LOG_TOPIC: &str = "/cardiotwin/diagnosis_log";
+
+pub const ECG_SAMPLE_SCHEMA: &str = "cardiotwin.EcgSample";
+pub const POINT_CLOUD_SCHEMA: &str = "foxglove.PointCloud";
+pub const SCENE_UPDATE_SCHEMA: &str = "foxglove.SceneUpdate";
+pub const LOG_SCHEMA: &str = "foxglove.Log";
 /// The frame every 3D view is drawn in: the anatomy's own coordinates, in metres.
 pub const FRAME: &str = "heart";
 
@@ -75,11 +83,29 @@ pub fn ecg_plot_schema(leads: &[&str]) -> String {
     }
     json!({
         "title": "cardiotwin.EcgSample",
-        "description": "One twelve-lead ECG sample of the baseline electrode set",
+        "description": "One twelve-lead ECG sample of one electrode set",
         "type": "object",
         "properties": props,
     })
     .to_string()
+}
+
+/// JSON schema of `foxglove.Log`.
+pub fn log_schema() -> String {
+    format!(
+        r#"{{"title":"foxglove.Log","description":"A log message","type":"object","properties":{{"timestamp":{TIME_SCHEMA},"level":{{"type":"integer","enum":[0,1,2,3,4,5]}},"message":{{"type":"string"}},"name":{{"type":"string"}},"file":{{"type":"string"}},"line":{{"type":"integer","minimum":0}}}}}}"#
+    )
+}
+
+/// The JSON schema of a view schema name, as [`ViewMessage::schema_name`] gives it.
+pub fn schema_of(schema_name: &str) -> Option<String> {
+    Some(match schema_name {
+        ECG_SAMPLE_SCHEMA => ecg_plot_schema(&LEADS),
+        POINT_CLOUD_SCHEMA => point_cloud_schema(),
+        SCENE_UPDATE_SCHEMA => scene_update_schema(),
+        LOG_SCHEMA => log_schema(),
+        _ => return None,
+    })
 }
 
 /// The twelve leads in EcgBlock order, for the plot schema.
@@ -117,61 +143,99 @@ fn identity_pose(x: f64, y: f64, z: f64) -> Value {
     json!({"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}})
 }
 
-/// The view channels of one bag and what they remember between messages.
+/// One view message, ready for a bag channel or a live channel of the same topic.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewMessage {
+    pub topic: String,
+    /// One of the names [`schema_of`] knows.
+    pub schema_name: &'static str,
+    pub log_time_ns: u64,
+    pub sequence: u32,
+    /// A latest-value view (the heart, the electrodes): a viewer that joins late needs the last
+    /// one, not the history.
+    pub latched: bool,
+    pub json: String,
+}
+
+/// Which electrode sets get ECG plots.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EcgPlots {
+    /// The baseline placement only, on `/cardiotwin/ecg_plot` (bags: 43 plots per sample
+    /// would dwarf the data).
+    Baseline,
+    /// The baseline on `/cardiotwin/ecg_plot` and every set on `/cardiotwin/ecg_plot/<set>`.
+    EverySet,
+}
+
+/// The ECG plot topic of one electrode set: its name with anything but `[A-Za-z0-9_-]` as `_`.
+pub fn ecg_plot_topic(set_name: &str) -> String {
+    let clean: String = set_name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    format!("{ECG_PLOT_TOPIC}/{clean}")
+}
+
+/// Turns bus messages into view messages, remembering what a view combines (cell positions,
+/// the last activation map and Vm frame, the electrode set names).
 #[derive(Debug)]
 pub struct Views {
-    ecg_plot: u16,
-    heart: u16,
-    electrodes: u16,
+    ecg_plots: EcgPlots,
     /// Cell centres in metres, once the anatomy has arrived.
     points: Option<Vec<[f32; 3]>>,
     activation: Option<Vec<f32>>,
     vm: Option<Vec<f32>>,
-    /// Which electrode set the ECG plot shows (the one named "baseline", else the first).
+    /// Which electrode set the main ECG plot shows (the one named "baseline", else the first).
     baseline_id: Option<u32>,
-    /// A heart cloud is written for one in this many recorded VmFrames.
+    /// Electrode set id -> name, from the last ElectrodeSets.
+    set_names: Vec<(u32, String)>,
+    /// A heart cloud is made for one in this many VmFrames.
     heart_vm_stride: u64,
     vm_frames: u64,
+    heart_seq: u32,
+    diagnosis_seq: u32,
 }
 
 impl Views {
-    pub fn new(bag: &mut BagWriter, heart_vm_stride: u64) -> Result<Self, BagError> {
-        Ok(Self {
-            ecg_plot: bag.add_json_channel(
-                ECG_PLOT_TOPIC,
-                "cardiotwin.EcgSample",
-                &ecg_plot_schema(&LEADS),
-            )?,
-            heart: bag.add_json_channel(
-                HEART_TOPIC,
-                "foxglove.PointCloud",
-                &point_cloud_schema(),
-            )?,
-            electrodes: bag.add_json_channel(
-                ELECTRODES_TOPIC,
-                "foxglove.SceneUpdate",
-                &scene_update_schema(),
-            )?,
+    pub fn new(heart_vm_stride: u64, ecg_plots: EcgPlots) -> Self {
+        Self {
+            ecg_plots,
             points: None,
             activation: None,
             vm: None,
             baseline_id: None,
+            set_names: Vec::new(),
             heart_vm_stride: heart_vm_stride.max(1),
             vm_frames: 0,
-        })
+            heart_seq: 0,
+            diagnosis_seq: 0,
+        }
     }
 
-    fn write_json(
-        bag: &mut BagWriter,
-        channel: u16,
-        seq: u32,
-        t: u64,
-        v: &Value,
-    ) -> Result<(), BagError> {
-        bag.write(channel, seq, t, t, v.to_string().as_bytes())
+    /// The topics there are views on now, with their schema names: the fixed ones, and with
+    /// [`EcgPlots::EverySet`] one ECG plot per known electrode set.
+    pub fn topics(&self) -> Vec<(String, &'static str)> {
+        let mut t = vec![
+            (ECG_PLOT_TOPIC.to_string(), ECG_SAMPLE_SCHEMA),
+            (HEART_TOPIC.to_string(), POINT_CLOUD_SCHEMA),
+            (ELECTRODES_TOPIC.to_string(), SCENE_UPDATE_SCHEMA),
+            (DIAGNOSIS_LOG_TOPIC.to_string(), LOG_SCHEMA),
+        ];
+        if self.ecg_plots == EcgPlots::EverySet {
+            for (_, name) in &self.set_names {
+                t.push((ecg_plot_topic(name), ECG_SAMPLE_SCHEMA));
+            }
+        }
+        t
     }
 
-    pub fn on_anatomy(&mut self, bag: &mut BagWriter, a: &Anatomy, t: u64) -> Result<(), BagError> {
+    pub fn on_anatomy(&mut self, a: &Anatomy, t: u64) -> Option<ViewMessage> {
         let s = a.spacing_mm;
         let points: Vec<[f32; 3]> = a
             .ijk
@@ -184,39 +248,28 @@ impl Views {
         self.points = Some(points);
         self.activation = None;
         self.vm = None;
-        self.write_heart(bag, t)
+        self.heart(t)
     }
 
-    pub fn on_activation(
-        &mut self,
-        bag: &mut BagWriter,
-        m: &ActivationMap,
-        t: u64,
-    ) -> Result<(), BagError> {
+    pub fn on_activation(&mut self, m: &ActivationMap, t: u64) -> Option<ViewMessage> {
         self.activation = Some(m.activation_ms.clone());
-        self.write_heart(bag, t)
+        self.heart(t)
     }
 
-    pub fn on_vm(
-        &mut self,
-        bag: &mut BagWriter,
-        v: &VmFrameView<'_>,
-        t: u64,
-    ) -> Result<(), BagError> {
+    /// A heart cloud for one in `heart_vm_stride` frames, and for the final one.
+    pub fn on_vm(&mut self, v: &VmFrameView<'_>, t: u64) -> Option<ViewMessage> {
         let due = self.vm_frames.is_multiple_of(self.heart_vm_stride) || v.final_frame;
         self.vm_frames += 1;
-        if due {
-            self.vm = Some(v.vm_mv().into_owned());
-            self.write_heart(bag, t)?;
+        if !due {
+            return None;
         }
-        Ok(())
+        self.vm = Some(v.vm_mv().into_owned());
+        self.heart(t)
     }
 
-    /// One point cloud of the current state (skipped until the anatomy is known).
-    fn write_heart(&mut self, bag: &mut BagWriter, t: u64) -> Result<(), BagError> {
-        let Some(points) = &self.points else {
-            return Ok(());
-        };
+    /// One point cloud of the current state (none until the anatomy is known).
+    fn heart(&mut self, t: u64) -> Option<ViewMessage> {
+        let points = self.points.as_ref()?;
         let value = |field: &Option<Vec<f32>>, i: usize| {
             field
                 .as_ref()
@@ -248,24 +301,24 @@ impl Views {
             ],
             "data": base64(&data),
         });
-        let seq = u32::try_from(self.vm_frames).unwrap_or(u32::MAX);
-        Self::write_json(bag, self.heart, seq, t, &msg)
+        self.heart_seq = self.heart_seq.wrapping_add(1);
+        Some(ViewMessage {
+            topic: HEART_TOPIC.to_string(),
+            schema_name: POINT_CLOUD_SCHEMA,
+            log_time_ns: t,
+            sequence: self.heart_seq,
+            latched: true,
+            json: msg.to_string(),
+        })
     }
 
-    pub fn on_electrodes(
-        &mut self,
-        bag: &mut BagWriter,
-        m: &ElectrodeSets,
-        t: u64,
-    ) -> Result<(), BagError> {
-        let Some(set) = m
+    pub fn on_electrodes(&mut self, m: &ElectrodeSets, t: u64) -> Option<ViewMessage> {
+        self.set_names = m.sets.iter().map(|s| (s.id, s.name.clone())).collect();
+        let set = m
             .sets
             .iter()
             .find(|s| s.name == "baseline")
-            .or_else(|| m.sets.first())
-        else {
-            return Ok(());
-        };
+            .or_else(|| m.sets.first())?;
         self.baseline_id = Some(set.id);
         let colour = json!({"r": 1.0, "g": 0.75, "b": 0.1, "a": 1.0});
         let white = json!({"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0});
@@ -305,44 +358,164 @@ impl Views {
                 "lines": [], "triangles": [], "texts": texts, "models": [],
             }],
         });
-        Self::write_json(bag, self.electrodes, 0, t, &msg)
+        Some(ViewMessage {
+            topic: ELECTRODES_TOPIC.to_string(),
+            schema_name: SCENE_UPDATE_SCHEMA,
+            log_time_ns: t,
+            sequence: 0,
+            latched: true,
+            json: msg.to_string(),
+        })
     }
 
-    /// One plot message per sample of the baseline set; sample i is logged i ms after the
-    /// block's own log time, so the samples of a block keep their order on the timeline.
-    pub fn on_ecg(&mut self, bag: &mut BagWriter, b: &EcgBlock, t: u64) -> Result<(), BagError> {
-        let set_index = self
+    fn set_name(&self, id: u32) -> String {
+        self.set_names
+            .iter()
+            .find(|(i, _)| *i == id)
+            .map_or_else(|| format!("set {id}"), |(_, n)| n.clone())
+    }
+
+    /// One plot message per sample and plotted set; sample i is logged i ms after the block's
+    /// own log time, so the samples of a block keep their order on the timeline. `wants` says
+    /// whether anyone takes a topic, so unwatched plots cost nothing.
+    pub fn on_ecg(&self, b: &EcgBlock, t: u64, wants: &dyn Fn(&str) -> bool) -> Vec<ViewMessage> {
+        let mut plots: Vec<(String, usize)> = Vec::new();
+        let baseline_index = self
             .baseline_id
             .and_then(|id| b.electrode_set_ids.iter().position(|&s| s == id))
             .unwrap_or(0);
-        let name = match self.baseline_id {
-            Some(id) if b.electrode_set_ids.get(set_index) == Some(&id) => "baseline".to_string(),
-            _ => format!(
-                "set {}",
-                b.electrode_set_ids.get(set_index).copied().unwrap_or(0)
-            ),
-        };
-        let leads: Vec<Option<&[f32]>> = (0..b.leads.len()).map(|l| b.lead(set_index, l)).collect();
+        if wants(ECG_PLOT_TOPIC) && !b.electrode_set_ids.is_empty() {
+            plots.push((ECG_PLOT_TOPIC.to_string(), baseline_index));
+        }
+        if self.ecg_plots == EcgPlots::EverySet {
+            for (index, id) in b.electrode_set_ids.iter().enumerate() {
+                let topic = ecg_plot_topic(&self.set_name(*id));
+                if wants(&topic) {
+                    plots.push((topic, index));
+                }
+            }
+        }
         let dt_ms = if b.sample_rate_hz > 0.0 {
             1000.0 / b.sample_rate_hz
         } else {
             1.0
         };
-        for i in 0..b.n_samples as usize {
-            let mut m = serde_json::Map::new();
-            let t_ms = b.t0_ms + i as f64 * dt_ms;
-            m.insert("t_ms".into(), json!(t_ms));
-            m.insert("electrode_set".into(), json!(name));
-            for (name, lead) in b.leads.iter().zip(&leads) {
-                if let Some(v) = lead.and_then(|l| l.get(i)) {
-                    m.insert(name.clone(), json!(f64::from(*v)));
+        let mut out = Vec::new();
+        for (topic, set_index) in plots {
+            let name = b
+                .electrode_set_ids
+                .get(set_index)
+                .map_or_else(String::new, |id| self.set_name(*id));
+            let leads: Vec<Option<&[f32]>> =
+                (0..b.leads.len()).map(|l| b.lead(set_index, l)).collect();
+            for i in 0..b.n_samples as usize {
+                let mut m = serde_json::Map::new();
+                m.insert("t_ms".into(), json!(b.t0_ms + i as f64 * dt_ms));
+                m.insert("electrode_set".into(), json!(name));
+                for (lead_name, lead) in b.leads.iter().zip(&leads) {
+                    if let Some(v) = lead.and_then(|l| l.get(i)) {
+                        m.insert(lead_name.clone(), json!(f64::from(*v)));
+                    }
                 }
+                out.push(ViewMessage {
+                    topic: topic.clone(),
+                    schema_name: ECG_SAMPLE_SCHEMA,
+                    log_time_ns: t + (i as f64 * dt_ms * 1e6) as u64,
+                    sequence: u32::try_from(i).unwrap_or(u32::MAX),
+                    latched: false,
+                    json: Value::Object(m).to_string(),
+                });
             }
-            let at = t + (i as f64 * dt_ms * 1e6) as u64;
-            let seq = u32::try_from(i).unwrap_or(u32::MAX);
-            Self::write_json(bag, self.ecg_plot, seq, at, &Value::Object(m))?;
         }
-        Ok(())
+        out
+    }
+
+    /// A log line for the Log panel: which set, which beat, what the criteria found.
+    pub fn on_diagnosis(&mut self, d: &Diagnosis, t: u64) -> ViewMessage {
+        let set = self.set_name(d.electrode_set_id);
+        let who = if d.sex.is_empty() {
+            String::new()
+        } else {
+            format!(" ({} {:.0} y, {})", d.sex, d.age_years, d.guideline)
+        };
+        let finding = if d.st_elevation {
+            format!(
+                "ST elevation criteria met in {} (contiguous {})",
+                d.elevated_leads.join(", "),
+                d.contiguous_pairs.join(", ")
+            )
+        } else {
+            "no ST elevation".to_string()
+        };
+        let mut extra = Vec::new();
+        if d.st_depression {
+            extra.push("ST depression".to_string());
+        }
+        if d.qrs_prolonged {
+            extra.push("QRS prolonged".to_string());
+        }
+        if d.tpte_prolonged {
+            extra.push("Tpeak-Tend prolonged".to_string());
+        }
+        extra.extend(d.flags.iter().cloned());
+        let extra = if extra.is_empty() {
+            String::new()
+        } else {
+            format!("; {}", extra.join(", "))
+        };
+        let message = format!(
+            "set {set}, beat {}{who}: {finding}; max QRS {:.0} ms{extra}",
+            d.beat, d.max_qrs_duration_ms
+        );
+        // foxglove.Log levels: 2 INFO, 3 WARNING.
+        let level = if d.st_elevation { 3 } else { 2 };
+        let msg = json!({
+            "timestamp": stamp(t),
+            "level": level,
+            "message": message,
+            "name": if d.header.source_node.is_empty() { "diagnosis".to_string() } else { d.header.source_node.clone() },
+            "file": "",
+            "line": 0,
+        });
+        self.diagnosis_seq = self.diagnosis_seq.wrapping_add(1);
+        ViewMessage {
+            topic: DIAGNOSIS_LOG_TOPIC.to_string(),
+            schema_name: LOG_SCHEMA,
+            log_time_ns: t,
+            sequence: self.diagnosis_seq,
+            latched: false,
+            json: msg.to_string(),
+        }
+    }
+}
+
+/// The view messages one bus payload of type `type_name` makes (none for types without a
+/// view, or a payload that does not decode: the caller has checked and counted those).
+pub fn view_messages(
+    views: &mut Views,
+    type_name: &str,
+    bytes: &[u8],
+    t: u64,
+    wants: &dyn Fn(&str) -> bool,
+) -> Vec<ViewMessage> {
+    let one = |m: Option<ViewMessage>| m.into_iter().collect();
+    match type_name {
+        "Anatomy" => {
+            Anatomy::decode(bytes).map_or_else(|_| Vec::new(), |a| one(views.on_anatomy(&a, t)))
+        }
+        "ElectrodeSets" => ElectrodeSets::decode(bytes)
+            .map_or_else(|_| Vec::new(), |e| one(views.on_electrodes(&e, t))),
+        "ActivationMap" => ActivationMap::decode(bytes)
+            .map_or_else(|_| Vec::new(), |a| one(views.on_activation(&a, t))),
+        "VmFrame" => {
+            VmFrameView::parse(bytes).map_or_else(|_| Vec::new(), |f| one(views.on_vm(&f, t)))
+        }
+        "EcgBlock" => {
+            EcgBlock::decode(bytes).map_or_else(|_| Vec::new(), |b| views.on_ecg(&b, t, wants))
+        }
+        "Diagnosis" => Diagnosis::decode(bytes)
+            .map_or_else(|_| Vec::new(), |d| vec![views.on_diagnosis(&d, t)]),
+        _ => Vec::new(),
     }
 }
 
@@ -366,9 +539,28 @@ mod tests {
             point_cloud_schema(),
             scene_update_schema(),
             ecg_plot_schema(&LEADS),
+            log_schema(),
         ] {
             let v: Value = serde_json::from_str(&s).expect("valid JSON schema");
             assert_eq!(v["type"], "object");
         }
+        for name in [
+            ECG_SAMPLE_SCHEMA,
+            POINT_CLOUD_SCHEMA,
+            SCENE_UPDATE_SCHEMA,
+            LOG_SCHEMA,
+        ] {
+            assert!(schema_of(name).is_some(), "{name}");
+        }
+        assert!(schema_of("nope").is_none());
+    }
+
+    #[test]
+    fn set_names_become_topic_safe_plot_topics() {
+        assert_eq!(ecg_plot_topic("baseline"), "/cardiotwin/ecg_plot/baseline");
+        assert_eq!(
+            ecg_plot_topic("up 2cm/rot+10"),
+            "/cardiotwin/ecg_plot/up_2cm_rot_10"
+        );
     }
 }

@@ -4,6 +4,7 @@
 pub mod bus;
 pub mod convert;
 pub mod node;
+pub mod param_client;
 pub mod params;
 
 pub use bus::{Bus, BusError, Publisher, Subscriber, TransportKind, ZenohConfig, ZenohMode};
@@ -11,4 +12,5 @@ pub use node::{
     ContextError, LatchedPublisher, NodeContext, NodeError, NodeOptions, NodeProgress, NodeState,
     ShutdownFlag, hostname, open_transport,
 };
+pub use param_client::ParamClient;
 pub use params::{AppliesAt, ParamError, ParamKind, ParamSpec, ParamStore};

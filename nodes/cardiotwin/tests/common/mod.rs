@@ -59,3 +59,47 @@ pub fn channel_messages(info: &serde_json::Value, topic: &str) -> u64 {
         .and_then(|c| c["messages"].as_u64())
         .unwrap_or(0)
 }
+
+/// A node of the test process on a session's iceoryx2 bus, reporting `running` every 300 ms
+/// until dropped: a launch file's `wait_for` names it to hold a run until the test is ready.
+pub struct TesterNode {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+pub fn tester_node(session: &str, name: &str) -> TesterNode {
+    use cardiotwin_runtime::bus::IceoryxTransport;
+    use cardiotwin_runtime::{
+        NodeContext, NodeOptions, NodeProgress, NodeState, ShutdownFlag, TransportKind,
+    };
+    use std::sync::atomic::Ordering;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (session, name, flag) = (session.to_string(), name.to_string(), stop.clone());
+    let thread = std::thread::spawn(move || {
+        let transport = std::sync::Arc::new(
+            IceoryxTransport::new(&format!("{session}-{name}")).expect("iceoryx2"),
+        );
+        let mut opts = NodeOptions::new(&session, TransportKind::Iceoryx2);
+        opts.name = Some(name);
+        let mut ctx = NodeContext::new(transport, &opts, "test", vec![], ShutdownFlag::default())
+            .expect("tester node");
+        while !flag.load(Ordering::SeqCst) {
+            ctx.report(NodeState::Running, NodeProgress::default())
+                .expect("report");
+            std::thread::sleep(std::time::Duration::from_millis(300));
+        }
+    });
+    TesterNode {
+        stop,
+        thread: Some(thread),
+    }
+}
+
+impl Drop for TesterNode {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}

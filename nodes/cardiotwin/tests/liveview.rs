@@ -1,0 +1,510 @@
+//! The live view end to end: a real pipeline (node processes on iceoryx2) with
+//! `launch --live-view`, and a client written here from Foxglove's WebSocket protocol
+//! specification (subprotocol `foxglove.sdk.v1`: JSON text ops, binary message frames) that
+//! subscribes, decodes what it gets and edits a parameter the way Foxglove's panel does.
+
+mod common;
+
+use std::collections::HashMap;
+use std::net::TcpStream;
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use common::{cardiotwin, free_port, stderr_of};
+use serde_json::{Value, json};
+use tungstenite::client::IntoClientRequest;
+use tungstenite::{Message, WebSocket};
+
+/// A Foxglove WebSocket client: what the server advertised and what arrived.
+struct FoxClient {
+    ws: WebSocket<TcpStream>,
+    server_info: Option<Value>,
+    /// Advertised channels by topic: (channel id, encoding, schema name).
+    channels: HashMap<String, (u64, String, String)>,
+    /// Subscription id -> topic.
+    subscriptions: HashMap<u32, String>,
+    /// Payloads received per topic.
+    received: HashMap<String, Vec<Vec<u8>>>,
+    /// Other JSON ops (parameterValues, status), in arrival order.
+    ops: Vec<Value>,
+    /// The server closed the connection (the session ended).
+    closed: bool,
+}
+
+impl FoxClient {
+    /// Connects, retrying while the live view starts.
+    fn connect(port: u16, within: Duration) -> Self {
+        let deadline = Instant::now() + within;
+        loop {
+            match TcpStream::connect(("127.0.0.1", port)) {
+                Ok(stream) => {
+                    stream
+                        .set_read_timeout(Some(Duration::from_millis(100)))
+                        .expect("read timeout");
+                    let mut req = format!("ws://127.0.0.1:{port}")
+                        .into_client_request()
+                        .expect("request");
+                    req.headers_mut().insert(
+                        "Sec-WebSocket-Protocol",
+                        "foxglove.sdk.v1".parse().expect("header"),
+                    );
+                    let (ws, resp) = tungstenite::client(req, stream).expect("handshake");
+                    assert_eq!(
+                        resp.headers()
+                            .get("Sec-WebSocket-Protocol")
+                            .and_then(|v| v.to_str().ok()),
+                        Some("foxglove.sdk.v1")
+                    );
+                    return Self {
+                        ws,
+                        server_info: None,
+                        channels: HashMap::new(),
+                        subscriptions: HashMap::new(),
+                        received: HashMap::new(),
+                        ops: Vec::new(),
+                        closed: false,
+                    };
+                }
+                Err(e) => {
+                    assert!(
+                        Instant::now() < deadline,
+                        "no live view on port {port}: {e}"
+                    );
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+            }
+        }
+    }
+
+    fn send(&mut self, v: &Value) {
+        self.ws
+            .send(Message::text(v.to_string()))
+            .expect("send to the live view");
+    }
+
+    /// Reads whatever arrives for `d`.
+    fn pump(&mut self, d: Duration) {
+        let until = Instant::now() + d;
+        while Instant::now() < until {
+            match self.ws.read() {
+                Ok(Message::Text(t)) => self.on_text(t.as_str()),
+                Ok(Message::Binary(b)) => self.on_binary(&b),
+                Ok(_) => {}
+                Err(tungstenite::Error::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(tungstenite::Error::ConnectionClosed | tungstenite::Error::AlreadyClosed) => {
+                    self.closed = true;
+                    return;
+                }
+                Err(e) => panic!("live view connection: {e}"),
+            }
+        }
+    }
+
+    fn on_text(&mut self, t: &str) {
+        let v: Value = serde_json::from_str(t).expect("server ops are JSON");
+        match v["op"].as_str() {
+            Some("serverInfo") => self.server_info = Some(v),
+            Some("advertise") => {
+                for c in v["channels"].as_array().expect("channels") {
+                    self.channels.insert(
+                        c["topic"].as_str().expect("topic").to_string(),
+                        (
+                            c["id"].as_u64().expect("id"),
+                            c["encoding"].as_str().unwrap_or("").to_string(),
+                            c["schemaName"].as_str().unwrap_or("").to_string(),
+                        ),
+                    );
+                }
+            }
+            _ => self.ops.push(v),
+        }
+    }
+
+    /// Message data: opcode 1, u32 subscription id, u64 log time, payload.
+    fn on_binary(&mut self, b: &[u8]) {
+        if b.first() != Some(&1) || b.len() < 13 {
+            return;
+        }
+        let sub = u32::from_le_bytes(b[1..5].try_into().expect("4 bytes"));
+        if let Some(topic) = self.subscriptions.get(&sub) {
+            self.received
+                .entry(topic.clone())
+                .or_default()
+                .push(b[13..].to_vec());
+        }
+    }
+
+    fn subscribe(&mut self, id: u32, topic: &str) {
+        let channel = self
+            .channels
+            .get(topic)
+            .unwrap_or_else(|| panic!("{topic} not advertised: {:?}", self.channels.keys()))
+            .0;
+        self.subscriptions.insert(id, topic.to_string());
+        self.send(&json!({"op": "subscribe", "subscriptions": [{"id": id, "channelId": channel}]}));
+    }
+
+    fn json_of(&self, topic: &str) -> Vec<Value> {
+        self.received
+            .get(topic)
+            .map(|v| {
+                v.iter()
+                    .map(|p| serde_json::from_slice(p).expect("JSON view payload"))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// The `parameterValues` answer to request `id`, waiting up to `within`.
+    fn parameter_values(&mut self, id: &str, within: Duration) -> Option<Vec<Value>> {
+        let until = Instant::now() + within;
+        while Instant::now() < until {
+            if let Some(pos) = self
+                .ops
+                .iter()
+                .position(|o| o["op"] == "parameterValues" && o["id"] == id)
+            {
+                let o = self.ops.remove(pos);
+                return o["parameters"].as_array().cloned();
+            }
+            self.pump(Duration::from_millis(100));
+        }
+        None
+    }
+}
+
+/// Every `/cardiotwin/...` topic a Foxglove layout names (message paths cut at the field).
+fn collect_topics(v: &Value, out: &mut Vec<String>) {
+    match v {
+        Value::String(s) if s.starts_with("/cardiotwin/") => {
+            let topic = s.split('.').next().unwrap_or(s).to_string();
+            if !out.contains(&topic) {
+                out.push(topic);
+            }
+        }
+        Value::Array(a) => a.iter().for_each(|x| collect_topics(x, out)),
+        Value::Object(o) => o.iter().for_each(|(k, x)| {
+            collect_topics(&Value::String(k.clone()), out);
+            collect_topics(x, out);
+        }),
+        _ => {}
+    }
+}
+
+fn param<'a>(params: &'a [Value], name: &str) -> Option<&'a Value> {
+    params
+        .iter()
+        .find(|p| p["name"] == name)
+        .map(|p| &p["value"])
+}
+
+#[test]
+fn foxglove_client_sees_the_running_twin_and_edits_a_parameter() {
+    let session = format!("live{}", std::process::id());
+    let port = free_port();
+    let file = common::write_temp(
+        "liveview",
+        "live.toml",
+        &format!(
+            r#"[session]
+name = "{session}"
+timeout_s = 240.0
+
+[[node]]
+name = "anatomy"
+kind = "anatomy"
+[node.params]
+subject = "female"
+spacing_mm = 4.0
+
+[[node]]
+name = "electrodes"
+kind = "electrodes"
+
+[[node]]
+name = "solver"
+kind = "solver"
+role = "task"
+[node.params]
+model = "ms"
+beats = 2
+bcl_ms = 500.0
+# The test's own node: the run starts once the client has subscribed.
+wait_for = "ecg,liveview,tester"
+
+[[node]]
+name = "ecg"
+kind = "ecg"
+role = "task"
+
+[[node]]
+name = "diagnosis"
+kind = "diagnosis"
+role = "task"
+"#
+        ),
+    );
+    let mut launcher = cardiotwin()
+        .arg("launch")
+        .arg(&file)
+        .arg("--live-view")
+        .arg(format!("127.0.0.1:{port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launch");
+    let mut fox = FoxClient::connect(port, Duration::from_secs(60));
+
+    // The server says who it is and that it has parameters; the views are advertised.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !fox.channels.contains_key("/cardiotwin/ecg_plot/baseline") {
+        assert!(
+            Instant::now() < deadline,
+            "advertised only {:?}",
+            fox.channels.keys()
+        );
+        fox.pump(Duration::from_millis(200));
+    }
+    let info = fox.server_info.clone().expect("serverInfo");
+    assert!(
+        info["capabilities"]
+            .as_array()
+            .is_some_and(|c| c.iter().any(|c| c == "parameters")),
+        "{info}"
+    );
+    for (topic, schema) in [
+        ("/cardiotwin/ecg_plot", "cardiotwin.EcgSample"),
+        ("/cardiotwin/heart", "foxglove.PointCloud"),
+        ("/cardiotwin/electrodes_scene", "foxglove.SceneUpdate"),
+        ("/cardiotwin/diagnosis_log", "foxglove.Log"),
+    ] {
+        assert_eq!(fox.channels[topic].1, "json", "{topic}");
+        assert_eq!(fox.channels[topic].2, schema, "{topic}");
+    }
+    assert_eq!(fox.channels["/cardiotwin/ecg"].1, "cdr");
+    assert_eq!(
+        fox.channels["/cardiotwin/ecg"].2,
+        "cardiotwin_msgs/msg/EcgBlock"
+    );
+    // One plot per electrode placement of the study grid (baseline and 42 transforms).
+    let per_set = fox
+        .channels
+        .keys()
+        .filter(|t| t.starts_with("/cardiotwin/ecg_plot/"))
+        .count();
+    assert_eq!(per_set, 43, "{:?}", fox.channels.keys());
+    let second_set = fox
+        .channels
+        .keys()
+        .filter(|t| t.starts_with("/cardiotwin/ecg_plot/") && !t.ends_with("/baseline"))
+        .min()
+        .cloned()
+        .expect("a transformed placement");
+    // The committed layout opens on topics the live view serves.
+    let layout: Value = serde_json::from_str(
+        &std::fs::read_to_string(common::repo_root().join("bags/foxglove-layout.json"))
+            .expect("layout"),
+    )
+    .expect("the layout is JSON");
+    let mut named = Vec::new();
+    collect_topics(&layout, &mut named);
+    assert!(named.len() >= 4, "{named:?}");
+    for t in &named {
+        assert!(
+            fox.channels.contains_key(t),
+            "the layout names {t}, which is not served"
+        );
+    }
+    fox.subscribe(1, "/cardiotwin/ecg_plot");
+    fox.subscribe(2, "/cardiotwin/heart");
+    fox.subscribe(3, "/cardiotwin/electrodes_scene");
+    fox.subscribe(4, "/cardiotwin/diagnosis_log");
+    fox.subscribe(5, "/cardiotwin/ecg");
+    fox.subscribe(6, &second_set);
+
+    // The parameters panel: every node's parameters as <node>.<param>.
+    let mut all = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while param(&all, "solver.conductivity_scale").is_none()
+        || param(&all, "anatomy.subject").is_none()
+    {
+        assert!(Instant::now() < deadline, "parameters: {all:?}");
+        fox.send(&json!({"op": "getParameters", "parameterNames": [], "id": "get"}));
+        all = fox
+            .parameter_values("get", Duration::from_secs(2))
+            .unwrap_or_default();
+    }
+    assert_eq!(param(&all, "solver.conductivity_scale"), Some(&json!(1.0)));
+    assert_eq!(param(&all, "anatomy.subject"), Some(&json!("female")));
+
+    // An edit goes to the node, which validates it: a bad value is refused with its reason...
+    fox.send(&json!({"op": "setParameters", "id": "bad",
+        "parameters": [{"name": "solver.conductivity_scale", "value": -1.0}]}));
+    let answer = fox
+        .parameter_values("bad", Duration::from_secs(10))
+        .expect("an answer to the refused edit");
+    assert_eq!(
+        param(&answer, "solver.conductivity_scale"),
+        Some(&json!(1.0))
+    );
+    let refusal = fox
+        .ops
+        .iter()
+        .find(|o| {
+            o["op"] == "status" && o["message"].as_str().is_some_and(|m| m.contains("refused"))
+        })
+        .cloned()
+        .unwrap_or_else(|| panic!("no refusal status: {:?}", fox.ops));
+    assert_eq!(refusal["level"], 2, "{refusal}");
+    assert!(
+        refusal["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("solver.conductivity_scale")),
+        "{refusal}"
+    );
+    // ... a good one is applied, and the node itself says so.
+    fox.send(&json!({"op": "setParameters", "id": "good",
+        "parameters": [{"name": "solver.conductivity_scale", "value": 1.5}]}));
+    let answer = fox
+        .parameter_values("good", Duration::from_secs(10))
+        .expect("an answer to the edit");
+    assert_eq!(
+        param(&answer, "solver.conductivity_scale"),
+        Some(&json!(1.5))
+    );
+    let got = cardiotwin()
+        .args([
+            "param",
+            "get",
+            "solver",
+            "conductivity_scale",
+            "--session",
+            &session,
+        ])
+        .output()
+        .expect("param get");
+    assert_eq!(
+        String::from_utf8_lossy(&got.stdout).trim(),
+        "1.5",
+        "{}",
+        stderr_of(&got)
+    );
+
+    // Now the run starts: the test's node appears, the solver stops waiting.
+    let tester = common::tester_node(&session, "tester");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while fox.json_of("/cardiotwin/diagnosis_log").len() < 2 {
+        assert!(
+            Instant::now() < deadline && !fox.closed,
+            "no diagnoses; got {:?}",
+            fox.received
+                .iter()
+                .map(|(k, v)| (k, v.len()))
+                .collect::<Vec<_>>()
+        );
+        fox.pump(Duration::from_millis(200));
+    }
+    fox.pump(Duration::from_millis(500));
+    drop(tester);
+
+    // ECG samples of the baseline placement: simulated time and twelve leads in mV.
+    let ecg = fox.json_of("/cardiotwin/ecg_plot");
+    assert!(ecg.len() >= 500, "{} ECG samples", ecg.len());
+    for lead in [
+        "I", "II", "III", "aVR", "aVL", "aVF", "V1", "V2", "V3", "V4", "V5", "V6",
+    ] {
+        assert!(ecg[10][lead].is_number(), "{lead}: {}", ecg[10]);
+    }
+    assert_eq!(ecg[10]["electrode_set"], "baseline");
+    let v2_range = ecg
+        .iter()
+        .filter_map(|s| s["V2"].as_f64())
+        .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    assert!(v2_range.1 - v2_range.0 > 0.01, "V2 is flat: {v2_range:?}");
+    let other = fox.json_of(&second_set);
+    assert_eq!(other.len(), ecg.len(), "{second_set}");
+    assert_ne!(other[0]["electrode_set"], "baseline");
+
+    // The heart: a point cloud of every cell, with Vm streaming and activation times at the end.
+    let hearts = fox.json_of("/cardiotwin/heart");
+    assert!(hearts.len() >= 3, "{} heart clouds", hearts.len());
+    let last = hearts.last().expect("a heart");
+    assert_eq!(last["point_stride"], 20);
+    let fields: Vec<&str> = last["fields"]
+        .as_array()
+        .expect("fields")
+        .iter()
+        .filter_map(|f| f["name"].as_str())
+        .collect();
+    assert_eq!(fields, ["x", "y", "z", "activation_ms", "vm_mv"]);
+    let data_len = last["data"].as_str().expect("base64 data").len() / 4 * 3;
+    assert!(data_len >= 20 * 500, "{data_len} bytes of points");
+    // The electrodes arrived although their only message was sent before the subscription.
+    let scene = fox.json_of("/cardiotwin/electrodes_scene");
+    assert_eq!(scene.len(), 1);
+    assert_eq!(
+        scene[0]["entities"][0]["spheres"].as_array().map(Vec::len),
+        Some(10)
+    );
+    // Diagnoses as log lines; the CDR EcgBlock with its encapsulation header.
+    let log = fox.json_of("/cardiotwin/diagnosis_log");
+    assert!(
+        log[0]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("beat")),
+        "{}",
+        log[0]
+    );
+    let cdr = &fox.received["/cardiotwin/ecg"];
+    assert!(!cdr.is_empty());
+    assert_eq!(&cdr[0][..4], &[0, 1, 0, 0]);
+
+    // The session ends when the run is done; the live view stops cleanly with it.
+    let status = launcher.wait().expect("launcher");
+    let mut err = String::new();
+    if let Some(mut e) = launcher.stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut err);
+    }
+    assert!(status.success(), "{err}");
+}
+
+#[test]
+fn a_bad_live_view_address_is_named() {
+    let out = cardiotwin()
+        .args([
+            "launch",
+            "launch_configs/pipeline.toml",
+            "--live-view",
+            "localhost",
+        ])
+        .current_dir(common::repo_root())
+        .output()
+        .expect("run");
+    assert!(!out.status.success());
+    assert!(
+        stderr_of(&out).contains("--live-view \"localhost\": expected HOST:PORT"),
+        "{}",
+        stderr_of(&out)
+    );
+    let out = cardiotwin()
+        .args([
+            "launch",
+            "launch_configs/pipeline.toml",
+            "--live-view",
+            "127.0.0.1:99999",
+        ])
+        .current_dir(common::repo_root())
+        .output()
+        .expect("run");
+    assert!(!out.status.success());
+    assert!(
+        stderr_of(&out).contains("the port must be a number"),
+        "{}",
+        stderr_of(&out)
+    );
+}
