@@ -3,6 +3,7 @@
 
 mod bag;
 mod bench_bus;
+mod blindspot;
 mod commands;
 mod ecg_bag;
 mod introspect;
@@ -59,6 +60,11 @@ pub enum Command {
     /// Run a sweep (subjects x scenarios x parameters) over local and remote workers,
     /// resumably; `--slurm` writes a job array, `sweep collect` merges results.
     Sweep(sweep::SweepArgs),
+    /// Map where on the chest an infarct's ECG signs can be seen: one simulation, a grid of
+    /// virtual electrodes (unipolar, against the Wilson terminal), ST, QRS and Tpeak-Tend at
+    /// each; pictures (SVG), tables, a Foxglove point cloud and the distance of each standard
+    /// electrode and each study placement from the elevated region.
+    Blindspot(blindspot::BlindspotArgs),
 }
 
 /// Parses `args` and runs the command; returns the process exit status.
@@ -111,5 +117,6 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Anatomy(a) => commands::anatomy(&a),
         Command::Param(c) => param::run(c),
         Command::Sweep(a) => sweep::run(&a),
+        Command::Blindspot(a) => blindspot::run(&a),
     }
 }

@@ -2,6 +2,8 @@
 //! independent readers (Python `mcap` + `mcap-ros2-support`, `rosbags`), replayed into fresh
 //! nodes, and bags that were killed, cut short or corrupted.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -162,26 +164,8 @@ fn messages(path: &Path) -> Vec<(String, Vec<u8>)> {
     c.0
 }
 
-/// python3 with the bag readers, or None (printed) when python3 itself is missing. Missing
-/// packages fail the test: `.ci/run` installs them.
 fn python() -> Option<Command> {
-    match Command::new("python3").arg("--version").output() {
-        Ok(o) if o.status.success() => {}
-        _ => {
-            println!("SKIPPED: python3 is not installed, so the independent readers cannot run");
-            return None;
-        }
-    }
-    let o = Command::new("python3")
-        .args(["-c", "import mcap, mcap_ros2, rosbags"])
-        .output()
-        .expect("python3 runs");
-    assert!(
-        o.status.success(),
-        "python3 lacks mcap / mcap-ros2-support / rosbags (run .ci/run, which installs the pinned versions): {}",
-        text(&o)
-    );
-    Some(Command::new("python3"))
+    common::python_with_bag_readers()
 }
 
 const PY_MCAP: &str = r#"

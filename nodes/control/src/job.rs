@@ -89,7 +89,7 @@ fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
-fn set_result(d: &Diagnosis, name: &str) -> SetResult {
+pub(crate) fn set_result(d: &Diagnosis, name: &str) -> SetResult {
     SetResult {
         set_id: d.electrode_set_id,
         set_name: name.to_string(),

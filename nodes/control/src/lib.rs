@@ -8,6 +8,7 @@
 //! [`Assignment`] as JSON) and `result` (worker to control, a [`JobReport`]). Workers announce
 //! themselves and their current job in their NodeStatus.
 
+pub mod blindspot;
 pub mod job;
 pub mod slurm;
 pub mod spec;
@@ -27,6 +28,7 @@ use cardiotwin_runtime::{
 };
 use serde::{Deserialize, Serialize};
 
+pub use blindspot::{BlindspotMap, MapOptions, run_blindspot};
 use job::JobWatch;
 pub use job::{JobResult, run_job};
 pub use spec::{Job, Scenario, SweepSpec};

@@ -87,6 +87,20 @@ impl std::fmt::Debug for EcgStream {
     }
 }
 
+/// The ECG scale the `scale` and `sigma_b_s_per_m` parameters name.
+pub fn ecg_scale(params: &ParamStore) -> Result<EcgScale, NodeError> {
+    match params.string("scale").as_str() {
+        "physical" => Ok(EcgScale::Physical {
+            sigma_b_s_per_m: params.f64("sigma_b_s_per_m"),
+        }),
+        "paper" => Ok(EcgScale::PAPER),
+        o => Err(NodeError::Input {
+            what: "parameter scale".into(),
+            reason: format!("{o:?}: expected physical or paper"),
+        }),
+    }
+}
+
 impl EcgStream {
     /// Builds the lead fields (the expensive part: once per anatomy and grid).
     pub fn new(
@@ -94,18 +108,7 @@ impl EcgStream {
         sets: &ElectrodeSets,
         params: &ParamStore,
     ) -> Result<Self, NodeError> {
-        let scale = match params.string("scale").as_str() {
-            "physical" => EcgScale::Physical {
-                sigma_b_s_per_m: params.f64("sigma_b_s_per_m"),
-            },
-            "paper" => EcgScale::PAPER,
-            o => {
-                return Err(NodeError::Input {
-                    what: "parameter scale".into(),
-                    reason: format!("{o:?}: expected physical or paper"),
-                });
-            }
-        };
+        let scale = ecg_scale(params)?;
         let (scale_name, scale_factor) = match scale {
             EcgScale::Physical { sigma_b_s_per_m } => ("physical", sigma_b_s_per_m),
             EcgScale::Empirical { factor } => ("paper-0.0392", factor),

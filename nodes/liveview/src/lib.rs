@@ -23,9 +23,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use cardiotwin_msgs::cdr::CdrReader;
 use cardiotwin_msgs::vm_frame::VmFrameView;
-use cardiotwin_msgs::{Cdr, Header, Message, NodeStatus, ParamDecl, Params};
+use cardiotwin_msgs::{Message, NodeStatus, ParamDecl, Params};
 use cardiotwin_node_recorder::types::PARAMS_PREFIX;
 use cardiotwin_node_recorder::views::{self, EcgPlots, ViewMessage, Views};
 use cardiotwin_node_recorder::{
@@ -437,14 +436,10 @@ impl LiveView {
             return Ok(());
         };
         let (topic, info) = (sub.topic.clone(), sub.info);
-        let header = match CdrReader::new(&m.bytes).and_then(|mut r| Header::read_cdr(&mut r)) {
-            Ok(h) if h.schema == info.schema_id() => h,
-            Ok(h) => {
-                self.note_invalid(&topic, &format!("schema {:?}", h.schema));
-                return Ok(());
-            }
-            Err(e) => {
-                self.note_invalid(&topic, &e.to_string());
+        let header = match info.header_of(&m.bytes) {
+            Ok(h) => h,
+            Err(why) => {
+                self.note_invalid(&topic, &why);
                 return Ok(());
             }
         };

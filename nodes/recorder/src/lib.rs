@@ -32,9 +32,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use cardiotwin_msgs::cdr::CdrReader;
 use cardiotwin_msgs::vm_frame::VmFrameView;
-use cardiotwin_msgs::{Cdr, Header, Message, NodeStatus, Params};
+use cardiotwin_msgs::{Message, NodeStatus, Params};
 use cardiotwin_runtime::bus::{RawSubscriber, wall_time_ns};
 use cardiotwin_runtime::{
     AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec,
@@ -269,14 +268,10 @@ impl Recorder {
         };
         let (topic, info, channel) = (sub.topic.clone(), sub.info, sub.channel);
         let type_name = info.type_name;
-        let header = match CdrReader::new(&m.bytes).and_then(|mut r| Header::read_cdr(&mut r)) {
-            Ok(h) if h.schema == info.schema_id() => h,
-            Ok(h) => {
-                self.note_invalid(&topic, &format!("schema {:?}", h.schema));
-                return Ok(());
-            }
-            Err(e) => {
-                self.note_invalid(&topic, &e.to_string());
+        let header = match info.header_of(&m.bytes) {
+            Ok(h) => h,
+            Err(why) => {
+                self.note_invalid(&topic, &why);
                 return Ok(());
             }
         };

@@ -2,9 +2,10 @@
 //! ROS 2 schema to embed, the QoS to replay it with, and how to move a payload to another
 //! session. One table, so the recorder and the replayer can never disagree.
 
+use cardiotwin_msgs::cdr::CdrReader;
 use cardiotwin_msgs::{
-    ActivationMap, Anatomy, DecodeError, Diagnosis, EcgBlock, ElectrodeSets, Message, NodeStatus,
-    ParamAck, ParamChange, Params, Qos, SweepCommand, VmFrame,
+    ActivationMap, Anatomy, Cdr, DecodeError, Diagnosis, EcgBlock, ElectrodeSets, Header, Message,
+    NodeStatus, ParamAck, ParamChange, Params, Qos, SweepCommand, VmFrame,
 };
 
 /// Everything the bag tools need about one message type.
@@ -47,6 +48,16 @@ impl TypeInfo {
     /// The `.msg` text with its dependencies, MCAP's `ros2msg` schema encoding.
     pub fn schema_text(&self) -> String {
         (self.schema_text)()
+    }
+
+    /// The header of a payload on this type's topic, or why it is not one of its messages
+    /// (garbage, or another type's schema).
+    pub fn header_of(&self, payload: &[u8]) -> Result<Header, String> {
+        match CdrReader::new(payload).and_then(|mut r| Header::read_cdr(&mut r)) {
+            Ok(h) if h.schema == self.schema_id() => Ok(h),
+            Ok(h) => Err(format!("schema {:?}", h.schema)),
+            Err(e) => Err(e.to_string()),
+        }
     }
 
     /// Re-encodes `payload` with `header.session` set to `session`, every other field kept.

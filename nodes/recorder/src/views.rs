@@ -143,6 +143,35 @@ fn identity_pose(x: f64, y: f64, z: f64) -> Value {
     json!({"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}})
 }
 
+/// A `foxglove.PointCloud` (JSON) of `points` (metres, frame `heart`) with f32 fields
+/// `x`, `y`, `z` and then one per `(name, values)`, each value per point (NaN where missing).
+pub fn point_cloud_json(points: &[[f32; 3]], fields: &[(&str, &[f32])], t: u64) -> Value {
+    let stride = 4 * (3 + fields.len());
+    let mut data = Vec::with_capacity(points.len() * stride);
+    for (i, p) in points.iter().enumerate() {
+        for x in p {
+            data.extend_from_slice(&x.to_le_bytes());
+        }
+        for (_, values) in fields {
+            let v = values.get(i).copied().unwrap_or(f32::NAN);
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    let f32_field = |name: &str, offset: usize| json!({"name": name, "offset": offset, "type": 7});
+    let mut described = vec![f32_field("x", 0), f32_field("y", 4), f32_field("z", 8)];
+    for (k, (name, _)) in fields.iter().enumerate() {
+        described.push(f32_field(name, 12 + 4 * k));
+    }
+    json!({
+        "timestamp": stamp(t),
+        "frame_id": FRAME,
+        "pose": identity_pose(0.0, 0.0, 0.0),
+        "point_stride": stride,
+        "fields": described,
+        "data": base64(&data),
+    })
+}
+
 /// One view message, ready for a bag channel or a live channel of the same topic.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ViewMessage {
@@ -276,31 +305,11 @@ impl Views {
                 .and_then(|v| v.get(i).copied())
                 .unwrap_or(f32::NAN)
         };
-        let mut data = Vec::with_capacity(points.len() * 20);
-        for (i, p) in points.iter().enumerate() {
-            for x in [
-                p[0],
-                p[1],
-                p[2],
-                value(&self.activation, i),
-                value(&self.vm, i),
-            ] {
-                data.extend_from_slice(&x.to_le_bytes());
-            }
-        }
-        let f32_field =
-            |name: &str, offset: u32| json!({"name": name, "offset": offset, "type": 7});
-        let msg = json!({
-            "timestamp": stamp(t),
-            "frame_id": FRAME,
-            "pose": identity_pose(0.0, 0.0, 0.0),
-            "point_stride": 20,
-            "fields": [
-                f32_field("x", 0), f32_field("y", 4), f32_field("z", 8),
-                f32_field("activation_ms", 12), f32_field("vm_mv", 16),
-            ],
-            "data": base64(&data),
-        });
+        let activation: Vec<f32> = (0..points.len())
+            .map(|i| value(&self.activation, i))
+            .collect();
+        let vm: Vec<f32> = (0..points.len()).map(|i| value(&self.vm, i)).collect();
+        let msg = point_cloud_json(points, &[("activation_ms", &activation), ("vm_mv", &vm)], t);
         self.heart_seq = self.heart_seq.wrapping_add(1);
         Some(ViewMessage {
             topic: HEART_TOPIC.to_string(),

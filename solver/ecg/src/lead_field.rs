@@ -397,24 +397,7 @@ impl LeadFieldMatrix {
                 got: out.len(),
             });
         }
-        let cells = self.cells;
-        out.par_chunks_mut(ROW_GROUP)
-            .zip(self.weights.par_chunks(ROW_GROUP * cells))
-            .for_each_init(
-                || vec![0.0_f64; TILE],
-                |tile, (o, w)| {
-                    let mut acc = [0.0_f64; ROW_GROUP];
-                    for start in (0..cells).step_by(TILE) {
-                        let end = (start + TILE).min(cells);
-                        let v = &mut tile[..end - start];
-                        widen(&vm_mv[start..end], v);
-                        for (r, a) in acc.iter_mut().enumerate().take(o.len()) {
-                            *a += kernels::dot(&w[r * cells + start..r * cells + end], v);
-                        }
-                    }
-                    o.copy_from_slice(&acc[..o.len()]);
-                },
-            );
+        product(&self.weights, self.cells, vm_mv, out);
         Ok(())
     }
 
@@ -546,6 +529,109 @@ impl LeadFieldMatrix {
     /// Bytes held by the weights (the rest of the struct is negligible).
     pub fn memory_bytes(&self) -> usize {
         self.weights.len() * std::mem::size_of::<f32>()
+    }
+}
+
+/// `out[row] = sum_c weights[row, c] * vm_mv[c]` for row-major `weights` of `out.len()` rows
+/// (lengths checked by the caller); see [`LeadFieldMatrix::apply`].
+fn product(weights: &[f32], cells: usize, vm_mv: &[f32], out: &mut [f64]) {
+    out.par_chunks_mut(ROW_GROUP)
+        .zip(weights.par_chunks(ROW_GROUP * cells))
+        .for_each_init(
+            || vec![0.0_f64; TILE],
+            |tile, (o, w)| {
+                let mut acc = [0.0_f64; ROW_GROUP];
+                for start in (0..cells).step_by(TILE) {
+                    let end = (start + TILE).min(cells);
+                    let v = &mut tile[..end - start];
+                    widen(&vm_mv[start..end], v);
+                    for (r, a) in acc.iter_mut().enumerate().take(o.len()) {
+                        *a += kernels::dot(&w[r * cells + start..r * cells + end], v);
+                    }
+                }
+                o.copy_from_slice(&acc[..o.len()]);
+            },
+        );
+}
+
+/// Lead fields of single points, for body-surface maps: row `i` is the potential at the
+/// `i`-th kept point (not a lead: subtract the Wilson terminal for a unipolar one), in the
+/// scale's unit, with the same weights [`LeadFieldMatrix`] gives an electrode there.
+pub struct PointLeadFields {
+    scale: EcgScale,
+    cells: usize,
+    kept: Vec<usize>,
+    weights: Vec<f32>,
+}
+
+impl fmt::Debug for PointLeadFields {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("PointLeadFields")
+            .field("scale", &self.scale)
+            .field("points", &self.kept.len())
+            .field("cells", &self.cells)
+            .finish()
+    }
+}
+
+impl PointLeadFields {
+    /// Builds the rows of `points_mm`, leaving out the points that are not finite or lie
+    /// within one mesh spacing of a cell centre, where the integral has no meaning (an
+    /// electrode is refused there). [`kept`](Self::kept) says which points have rows.
+    pub fn build(
+        mesh: &VoxelMesh,
+        conductivity: &Conductivity,
+        points_mm: &[[f64; 3]],
+        scale: EcgScale,
+    ) -> Result<Self, EcgError> {
+        let coefficient = scale.coefficient()?;
+        let tissue = Tissue::new(mesh, conductivity)?;
+        let kept: Vec<usize> = (0..points_mm.len())
+            .filter(|&i| {
+                tissue
+                    .check_electrode(0, Electrode::RA, points_mm[i])
+                    .is_ok()
+            })
+            .collect();
+        let positions: Vec<[f64; 3]> = kept.iter().map(|&i| points_mm[i]).collect();
+        let cells = mesh.len();
+        let mut weights = allocate(positions.len(), cells)?;
+        fill_rows(&tissue, &positions, coefficient, &mut weights);
+        Ok(Self {
+            scale,
+            cells,
+            kept,
+            weights,
+        })
+    }
+
+    /// Indices (into the points given to [`build`](Self::build)) of the rows, in row order.
+    pub fn kept(&self) -> &[usize] {
+        &self.kept
+    }
+
+    pub fn scale(&self) -> EcgScale {
+        self.scale
+    }
+
+    /// The potential at every kept point for one Vm frame.
+    pub fn apply(&self, vm_mv: &[f32], out: &mut [f64]) -> Result<(), EcgError> {
+        if vm_mv.len() != self.cells {
+            return Err(EcgError::Length {
+                what: "Vm frame",
+                expected: self.cells,
+                got: vm_mv.len(),
+            });
+        }
+        if out.len() != self.kept.len() {
+            return Err(EcgError::Length {
+                what: "point potential output",
+                expected: self.kept.len(),
+                got: out.len(),
+            });
+        }
+        product(&self.weights, self.cells, vm_mv, out);
+        Ok(())
     }
 }
 
@@ -908,6 +994,30 @@ mod tests {
                 centre[2] + radius_mm * b.sin(),
             ]
         }))
+    }
+
+    #[test]
+    fn point_lead_fields_match_the_electrode_rows_and_skip_points_in_tissue() {
+        let mesh = irregular_mesh();
+        let c = Conductivity::NIEDERER_2011;
+        let set = set_around([0.0, 3.0, 1.5], 12.0, 0.3);
+        let matrix = LeadFieldMatrix::build(&mesh, &c, vec![set], EcgScale::PAPER).expect("matrix");
+        // The set's electrodes, with a point inside the block and a NaN among them.
+        let mut points: Vec<[f64; 3]> = set.positions_mm.to_vec();
+        points.insert(3, mesh.centre_mm(10));
+        points.push([f64::NAN, 0.0, 0.0]);
+        let fields = PointLeadFields::build(&mesh, &c, &points, EcgScale::PAPER).expect("fields");
+        assert_eq!(fields.kept(), &[0, 1, 2, 4, 5, 6, 7, 8, 9, 10]);
+        let vm = vm_field(mesh.len());
+        let mut from_points = vec![0.0; fields.kept().len()];
+        fields.apply(&vm, &mut from_points).expect("apply");
+        let mut from_matrix = vec![0.0; matrix.rows()];
+        matrix.apply(&vm, &mut from_matrix).expect("apply");
+        assert_eq!(
+            from_points, from_matrix,
+            "the same weights and the same product"
+        );
+        assert!(fields.apply(&vm[1..], &mut from_points).is_err());
     }
 
     #[test]

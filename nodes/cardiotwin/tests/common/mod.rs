@@ -103,3 +103,26 @@ impl Drop for TesterNode {
         }
     }
 }
+
+/// python3 with the independent bag readers (mcap, mcap-ros2-support, rosbags), or None
+/// (printed) when python3 itself is missing. Missing packages fail the test: `.ci/run`
+/// installs them.
+pub fn python_with_bag_readers() -> Option<Command> {
+    match Command::new("python3").arg("--version").output() {
+        Ok(o) if o.status.success() => {}
+        _ => {
+            println!("SKIPPED: python3 is not installed, so the independent readers cannot run");
+            return None;
+        }
+    }
+    let o = Command::new("python3")
+        .args(["-c", "import mcap, mcap_ros2, rosbags"])
+        .output()
+        .expect("python3 runs");
+    assert!(
+        o.status.success(),
+        "python3 lacks mcap / mcap-ros2-support / rosbags (run .ci/run, which installs the pinned versions): {}",
+        stderr_of(&o)
+    );
+    Some(Command::new("python3"))
+}
