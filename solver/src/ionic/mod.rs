@@ -279,6 +279,197 @@ impl<const N: usize> CellViewMut for LaneState<'_, N> {
     }
 }
 
+/// What a model with tabulated voltage terms gives the shared block step ([`block_step`]):
+/// ten Tusscher 2006 and ToR-ORd differ only in these.
+pub trait LaneKernel {
+    type P: Copy;
+    /// V of the padding lanes of a partial block (any resting value: they are not written back).
+    const PAD_V: f64;
+    /// One cell's voltage terms with decay factors: the table's row at `v` (computed exactly
+    /// outside the table's range), with the parameter set's selections applied.
+    fn voltage_terms(table: &table::VoltageTable, p: &Self::P, v: f64, dt_ms: f64, row: &mut [f64]);
+    /// One step of one cell given its voltage terms.
+    fn advance<Y: CellViewMut + ?Sized, W: CellView + ?Sized>(
+        p: &Self::P,
+        iks_scale: f64,
+        y: &mut Y,
+        vt: &W,
+        stim_mv_per_ms: f64,
+        dt_ms: f64,
+    );
+}
+
+/// [`CellModel::step_block`] for a [`LaneKernel`] with `NV` voltage terms and `NR + 1`
+/// states, choosing the AVX2 build at run time where the CPU has it.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub fn dispatch_block_step<K: LaneKernel, const NV: usize, const NR: usize>(
+    table: &table::VoltageTable,
+    params: &[K::P],
+    param_index: &[u8],
+    iks: &[f32],
+    v: &mut [f64],
+    stim: &[f64],
+    block: &mut [f64],
+    dt_ms: f64,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: `block_step_avx2` only requires AVX2, which the CPU has (checked just
+        // above); its arguments carry no other obligation.
+        unsafe {
+            block_step_avx2::<K, NV, NR>(table, params, param_index, iks, v, stim, block, dt_ms)
+        };
+        return;
+    }
+    block_step::<K, NV, NR>(table, params, param_index, iks, v, stim, block, dt_ms);
+}
+
+/// [`block_step`] compiled with AVX2: four f64 lanes per instruction instead of SSE2's two.
+/// No FMA is enabled, so the results are bit-identical to the SSE2 build (LLVM does not fuse
+/// multiply-adds unasked).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn block_step_avx2<K: LaneKernel, const NV: usize, const NR: usize>(
+    table: &table::VoltageTable,
+    params: &[K::P],
+    param_index: &[u8],
+    iks: &[f32],
+    v: &mut [f64],
+    stim: &[f64],
+    block: &mut [f64],
+    dt_ms: f64,
+) {
+    block_step::<K, NV, NR>(table, params, param_index, iks, v, stim, block, dt_ms);
+}
+
+/// The vectorised block step: a scalar pass gathers each cell's voltage terms (and its
+/// parameters) into lane-major scratch, then one straight-line loop over the lanes does the
+/// model arithmetic through [`LaneState`] / [`Lane`] views, which LLVM vectorises (no calls,
+/// no branches, unit-stride access).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn block_step<K: LaneKernel, const NV: usize, const NR: usize>(
+    table: &table::VoltageTable,
+    params: &[K::P],
+    param_index: &[u8],
+    iks: &[f32],
+    v: &mut [f64],
+    stim: &[f64],
+    block: &mut [f64],
+    dt_ms: f64,
+) {
+    let n = v.len();
+    // Lanes past `n` (the last, partial block) compute on padding and are not written back.
+    let mut vl = [K::PAD_V; LANES];
+    let mut sl = [0.0; LANES];
+    let mut il = [1.0; LANES];
+    let mut pl = [params[0]; LANES];
+    for l in 0..n {
+        vl[l] = v[l];
+        sl[l] = stim[l];
+        il[l] = f64::from(iks[l]);
+        pl[l] = params[param_index[l] as usize];
+    }
+    let mut vt = [[0.0; LANES]; NV];
+    for l in 0..LANES {
+        let mut row = [0.0; NV];
+        K::voltage_terms(table, &pl[l], vl[l], dt_ms, &mut row);
+        for c in 0..NV {
+            vt[c][l] = row[c];
+        }
+    }
+    let (rows, _) = block.as_chunks_mut::<LANES>();
+    let rows: &mut [[f64; LANES]; NR] = (&mut rows[..NR])
+        .try_into()
+        .expect("block holds the model's states");
+    for l in 0..LANES {
+        let mut y = LaneState {
+            v: &mut vl,
+            rows: &mut *rows,
+            l,
+        };
+        K::advance(&pl[l], il[l], &mut y, &Lane { cols: &vt, l }, sl[l], dt_ms);
+    }
+    v.copy_from_slice(&vl[..n]);
+}
+
+/// Test helper: `K`'s block step in the SSE2 and the AVX2 build, and `model`'s per-cell
+/// `step_with`, over 3 000 steps of a partial block of mixed parameter sets with stimuli,
+/// agree bit for bit.
+#[cfg(test)]
+pub(crate) fn check_block_builds<M, K, const NV: usize, const NR: usize>(model: &M, initial: &[f64])
+where
+    M: CellModel<Table = table::VoltageTable>,
+    K: LaneKernel<P = M::Params>,
+{
+    use crate::mesh::CellType;
+    let dt = 0.02;
+    let table = model.table(dt);
+    let params = [
+        model.params(CellType::Endo, Scenario::Healthy),
+        model.params(CellType::Mid, Scenario::Healthy),
+        model.params(CellType::Epi, Scenario::Ischemia),
+    ];
+    let n = LANES - 3;
+    let idx: Vec<u8> = (0..n).map(|c| (c % 3) as u8).collect();
+    let iks = vec![1.0f32; n];
+    let mut cells = vec![initial.to_vec(); n];
+    let mut block = vec![0.0; NR * LANES];
+    for (c, y) in cells.iter().enumerate() {
+        for s in 1..=NR {
+            block[(s - 1) * LANES + c] = y[s];
+        }
+    }
+    let mut v: Vec<f64> = cells.iter().map(|y| y[0]).collect();
+    #[cfg(target_arch = "x86_64")]
+    let avx2 = std::arch::is_x86_feature_detected!("avx2");
+    let (mut v2, mut block2) = (v.clone(), block.clone());
+    for k in 0..3_000 {
+        let stim: Vec<f64> = (0..n)
+            .map(|c| if k / 50 == c { 60.0 } else { 0.0 })
+            .collect();
+        for (c, y) in cells.iter_mut().enumerate() {
+            model.step_with(&table, &params[idx[c] as usize], 1.0, y, stim[c], dt);
+        }
+        block_step::<K, NV, NR>(&table, &params, &idx, &iks, &mut v, &stim, &mut block, dt);
+        #[cfg(target_arch = "x86_64")]
+        if avx2 {
+            // SAFETY: AVX2 is present (checked above).
+            unsafe {
+                block_step_avx2::<K, NV, NR>(
+                    &table,
+                    &params,
+                    &idx,
+                    &iks,
+                    &mut v2,
+                    &stim,
+                    &mut block2,
+                    dt,
+                )
+            };
+            assert!(v.iter().zip(&v2).all(|(a, b)| a.to_bits() == b.to_bits()));
+            assert!(
+                block
+                    .iter()
+                    .zip(&block2)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+            );
+        }
+    }
+    for (c, y) in cells.iter().enumerate() {
+        assert_eq!(v[c].to_bits(), y[0].to_bits());
+        for s in 1..=NR {
+            assert_eq!(
+                block[(s - 1) * LANES + c].to_bits(),
+                y[s].to_bits(),
+                "state {s}"
+            );
+        }
+    }
+}
+
 /// State values below this are zero. A gate relaxing towards a steady state of exactly 0
 /// (ToR-ORd's ICaL gate d at rest) otherwise sinks into subnormal numbers in diastole and
 /// stays there (a subnormal times a decay factor near 1 rounds back to itself), and subnormal

@@ -11,7 +11,7 @@
 //! pacing conserves charge.
 
 use super::{
-    CellModel, CellView, CellViewMut, LANES, Lane, LaneState, Scenario, fastmath,
+    CellModel, CellView, CellViewMut, LaneKernel, Scenario, dispatch_block_step, fastmath,
     remodelling::Remodelling, rush_larsen, table::VoltageTable,
 };
 use crate::mesh::CellType;
@@ -382,11 +382,7 @@ impl CellModel for TenTusscher2006 {
         dt_ms: f64,
     ) {
         let mut vt = [0.0; NV];
-        if !table.lookup(y[0], &mut vt) {
-            v_terms(y[0], &mut vt);
-            to_decay(&mut vt, dt_ms);
-        }
-        select_s_gate(p, &mut vt);
+        Tt06Lanes::voltage_terms(table, p, y[0], dt_ms, &mut vt);
         Self::advance(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
     }
 
@@ -396,7 +392,7 @@ impl CellModel for TenTusscher2006 {
         0.05
     }
 
-    /// Vectorised over the block's cells: see [`block_step`].
+    /// Vectorised over the block's cells: see [`dispatch_block_step`].
     #[inline(never)]
     fn step_block(
         &self,
@@ -409,90 +405,46 @@ impl CellModel for TenTusscher2006 {
         block: &mut [f64],
         dt_ms: f64,
     ) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: `block_step_avx2` only requires AVX2, which the CPU has (checked just
-            // above); its arguments carry no other obligation.
-            unsafe { block_step_avx2(table, params, param_index, iks, v, stim, block, dt_ms) };
-            return;
-        }
-        block_step(table, params, param_index, iks, v, stim, block, dt_ms);
+        dispatch_block_step::<Tt06Lanes, NV, { TT06_INITIAL.len() - 1 }>(
+            table,
+            params,
+            param_index,
+            iks,
+            v,
+            stim,
+            block,
+            dt_ms,
+        );
     }
 }
 
-/// [`block_step`] compiled with AVX2: four f64 lanes per instruction instead of SSE2's two.
-/// No FMA is enabled, so the results are bit-identical to the SSE2 build (LLVM does not fuse
-/// multiply-adds unasked).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn block_step_avx2(
-    table: &VoltageTable,
-    params: &[Tt06Params],
-    param_index: &[u8],
-    iks: &[f32],
-    v: &mut [f64],
-    stim: &[f64],
-    block: &mut [f64],
-    dt_ms: f64,
-) {
-    block_step(table, params, param_index, iks, v, stim, block, dt_ms);
-}
+/// Ten Tusscher's part of the shared block step.
+struct Tt06Lanes;
 
-/// The body of [`CellModel::step_block`]: a scalar pass gathers each cell's table row (and its
-/// parameters) into lane-major scratch, then one straight-line loop over the lanes does the
-/// model arithmetic through [`LaneState`] / [`Lane`] views, which LLVM vectorises (no calls,
-/// no branches, unit-stride access).
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn block_step(
-    table: &VoltageTable,
-    params: &[Tt06Params],
-    param_index: &[u8],
-    iks: &[f32],
-    v: &mut [f64],
-    stim: &[f64],
-    block: &mut [f64],
-    dt_ms: f64,
-) {
-    const NS: usize = 19;
-    let n = v.len();
-    // Lanes past `n` (the last, partial block) compute on padding and are not written back.
-    let mut vl = [TT06_INITIAL[0]; LANES];
-    let mut sl = [0.0; LANES];
-    let mut il = [1.0; LANES];
-    let mut pl = [params[0]; LANES];
-    for l in 0..n {
-        vl[l] = v[l];
-        sl[l] = stim[l];
-        il[l] = f64::from(iks[l]);
-        pl[l] = params[param_index[l] as usize];
-    }
-    let mut vt = [[0.0; LANES]; NV];
-    for l in 0..LANES {
-        let mut row = [0.0; NV];
-        if !table.lookup(vl[l], &mut row) {
-            v_terms(vl[l], &mut row);
-            to_decay(&mut row, dt_ms);
+impl LaneKernel for Tt06Lanes {
+    type P = Tt06Params;
+    const PAD_V: f64 = TT06_INITIAL[0];
+
+    #[inline(always)]
+    fn voltage_terms(table: &VoltageTable, p: &Tt06Params, v: f64, dt_ms: f64, row: &mut [f64]) {
+        if !table.lookup(v, row) {
+            v_terms(v, row);
+            to_decay(row, dt_ms);
         }
-        select_s_gate(&pl[l], &mut row);
-        for c in 0..NV {
-            vt[c][l] = row[c];
-        }
+        select_s_gate(p, row);
     }
-    let (rows, _) = block.as_chunks_mut::<LANES>();
-    let rows: &mut [[f64; LANES]; NS - 1] = (&mut rows[..NS - 1])
-        .try_into()
-        .expect("block holds the model's states");
-    for l in 0..LANES {
-        let mut y = LaneState {
-            v: &mut vl,
-            rows: &mut *rows,
-            l,
-        };
-        TenTusscher2006::advance(&pl[l], il[l], &mut y, &Lane { cols: &vt, l }, sl[l], dt_ms);
+
+    #[inline(always)]
+    fn advance<Y: CellViewMut + ?Sized, W: CellView + ?Sized>(
+        p: &Tt06Params,
+        iks_scale: f64,
+        y: &mut Y,
+        vt: &W,
+        stim_mv_per_ms: f64,
+        dt_ms: f64,
+    ) {
+        TenTusscher2006::advance(p, iks_scale, y, vt, stim_mv_per_ms, dt_ms);
     }
-    v.copy_from_slice(&vl[..n]);
 }
 
 #[cfg(test)]
@@ -527,60 +479,6 @@ mod tests {
     /// the SSE2 one with the per-cell step (the integration test covers the dispatched one).
     #[test]
     fn block_step_builds_agree_bitwise() {
-        let m = TenTusscher2006;
-        let dt = 0.02;
-        let table = m.table(dt);
-        let params = [
-            m.params(CellType::Endo, Scenario::Healthy),
-            m.params(CellType::Mid, Scenario::Healthy),
-            m.params(CellType::Epi, Scenario::Ischemia),
-        ];
-        let n = LANES - 3;
-        let idx: Vec<u8> = (0..n).map(|c| (c % 3) as u8).collect();
-        let iks = vec![1.0f32; n];
-        let mut cells = vec![TT06_INITIAL; n];
-        let mut block = vec![0.0; (19 - 1) * LANES];
-        for (c, y) in cells.iter().enumerate() {
-            for s in 1..19 {
-                block[(s - 1) * LANES + c] = y[s];
-            }
-        }
-        let mut v: Vec<f64> = cells.iter().map(|y| y[0]).collect();
-        #[cfg(target_arch = "x86_64")]
-        let avx2 = std::arch::is_x86_feature_detected!("avx2");
-        let (mut v2, mut block2) = (v.clone(), block.clone());
-        for k in 0..3_000 {
-            let stim: Vec<f64> = (0..n)
-                .map(|c| if k / 50 == c { 60.0 } else { 0.0 })
-                .collect();
-            for (c, y) in cells.iter_mut().enumerate() {
-                m.step_with(&table, &params[idx[c] as usize], 1.0, y, stim[c], dt);
-            }
-            block_step(&table, &params, &idx, &iks, &mut v, &stim, &mut block, dt);
-            #[cfg(target_arch = "x86_64")]
-            if avx2 {
-                // SAFETY: AVX2 is present (checked above).
-                unsafe {
-                    block_step_avx2(&table, &params, &idx, &iks, &mut v2, &stim, &mut block2, dt)
-                };
-                assert!(v.iter().zip(&v2).all(|(a, b)| a.to_bits() == b.to_bits()));
-                assert!(
-                    block
-                        .iter()
-                        .zip(&block2)
-                        .all(|(a, b)| a.to_bits() == b.to_bits())
-                );
-            }
-        }
-        for (c, y) in cells.iter().enumerate() {
-            assert_eq!(v[c].to_bits(), y[0].to_bits());
-            for s in 1..19 {
-                assert_eq!(
-                    block[(s - 1) * LANES + c].to_bits(),
-                    y[s].to_bits(),
-                    "state {s}"
-                );
-            }
-        }
+        crate::ionic::check_block_builds::<_, Tt06Lanes, NV, 18>(&TenTusscher2006, &TT06_INITIAL);
     }
 }
