@@ -473,6 +473,164 @@ role = "task"
     assert!(status.success(), "{err}");
 }
 
+/// f32 field `k` of every point of a `foxglove.PointCloud` (JSON encoding).
+fn cloud_field(cloud: &Value, k: usize) -> Vec<f32> {
+    let data = base64_decode(cloud["data"].as_str().expect("data"));
+    let stride = cloud["point_stride"].as_u64().expect("stride") as usize;
+    data.chunks_exact(stride)
+        .map(|p| f32::from_le_bytes(p[4 * k..4 * k + 4].try_into().expect("4 bytes")))
+        .collect()
+}
+
+fn base64_decode(s: &str) -> Vec<u8> {
+    let value = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        _ => 63,
+    };
+    let bytes: Vec<u8> = s.bytes().filter(|&c| c != b'=').collect();
+    let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
+    for chunk in bytes.chunks(4) {
+        let n = chunk
+            .iter()
+            .enumerate()
+            .fold(0u32, |n, (i, &c)| n | u32::from(value(c)) << (18 - 6 * i));
+        out.extend_from_slice(&n.to_be_bytes()[1..chunk.len()]);
+    }
+    out
+}
+
+#[test]
+fn a_sweep_worker_streams_its_heart_to_the_live_view() {
+    let session = format!("livesweep{}", std::process::id());
+    let port = free_port();
+    let dir = common::temp_dir("liveview");
+    let sweep = common::write_temp(
+        "liveview",
+        "sweep.toml",
+        &format!(
+            r#"[sweep]
+name = "live"
+output = "{out}"
+subjects = ["female"]
+scenarios = ["healthy"]
+
+[anatomy]
+spacing_mm = 4.0
+
+[electrodes]
+grid = "baseline"
+
+[solver]
+model = "ms"
+bcl_ms = 500.0
+beats = 1
+"#,
+            out = dir.join("sweep-out").display()
+        ),
+    );
+    // The control node waits for a worker; the test starts one once it watches.
+    let file = common::write_temp(
+        "liveview",
+        "sweep-live.toml",
+        &format!(
+            r#"[session]
+name = "{session}"
+timeout_s = 240.0
+
+[[node]]
+name = "control"
+kind = "control"
+role = "task"
+[node.params]
+sweep = "{sweep}"
+resume = false
+"#,
+            sweep = sweep.display()
+        ),
+    );
+    let mut launcher = cardiotwin()
+        .arg("launch")
+        .arg(&file)
+        .arg("--live-view")
+        .arg(format!("127.0.0.1:{port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launch");
+    let mut fox = FoxClient::connect(port, Duration::from_secs(60));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !fox.channels.contains_key("/cardiotwin/heart") {
+        assert!(Instant::now() < deadline, "{:?}", fox.channels.keys());
+        fox.pump(Duration::from_millis(100));
+    }
+    fox.subscribe(1, "/cardiotwin/heart");
+    fox.pump(Duration::from_millis(300));
+    let mut worker = cardiotwin()
+        .args(["node", "worker", "--name", "w1", "--session", &session])
+        .args(["--param", "live_view_hz=50"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("worker");
+    // Clouds arrive while the job runs: the anatomy's (no values yet), Vm frames, and the
+    // activation map at the end; the session ends when the sweep is done.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let clouds = fox.json_of("/cardiotwin/heart");
+        let done = clouds
+            .last()
+            .is_some_and(|c| cloud_field(c, 3).iter().any(|a| a.is_finite()));
+        if done || fox.closed {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{} clouds", clouds.len());
+        fox.pump(Duration::from_millis(100));
+    }
+    // The session ends once the control node has the worker's result.
+    let status = launcher.wait().expect("launcher");
+    let _ = worker.kill();
+    let _ = worker.wait();
+    let mut err = String::new();
+    if let Some(mut e) = launcher.stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut err);
+    }
+    assert!(status.success(), "{err}");
+    let clouds = fox.json_of("/cardiotwin/heart");
+    assert!(clouds.len() >= 3, "{} clouds", clouds.len());
+    let cells = cloud_field(&clouds[0], 0).len();
+    assert!(cells > 500, "{cells} cells");
+    let streamed = clouds
+        .iter()
+        .filter(|c| {
+            let vm = cloud_field(c, 4);
+            vm.len() == cells && vm.iter().all(|v| v.is_finite())
+        })
+        .count();
+    assert!(
+        streamed >= 2,
+        "{streamed} clouds with Vm of {}",
+        clouds.len()
+    );
+    let last = clouds.last().expect("a cloud");
+    let activation = cloud_field(last, 3);
+    // The job's activation map arrived (at 4 mm without calibration not every cell conducts,
+    // so only the activated ones have a time).
+    let activated: Vec<f32> = activation.into_iter().filter(|a| a.is_finite()).collect();
+    assert!(
+        !activated.is_empty(),
+        "no activation map in {} clouds",
+        clouds.len()
+    );
+    assert!(
+        activated.iter().all(|a| (0.0..=500.0).contains(a)),
+        "{activated:?}"
+    );
+}
+
 #[test]
 fn a_bad_live_view_address_is_named() {
     let out = cardiotwin()
