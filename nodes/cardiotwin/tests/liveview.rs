@@ -258,6 +258,26 @@ role = "task"
         .spawn()
         .expect("launch");
     let mut fox = FoxClient::connect(port, Duration::from_secs(60));
+    // It listens on loopback only: the kernel's socket table has it on 127.0.0.1.
+    if let Ok(tcp) = std::fs::read_to_string("/proc/net/tcp") {
+        let listening: Vec<&str> = tcp
+            .lines()
+            .skip(1)
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                // local_address is IP:PORT in hex; state 0A is LISTEN.
+                (f.get(3) == Some(&"0A")
+                    && f.get(1)
+                        .is_some_and(|a| a.ends_with(&format!(":{port:04X}"))))
+                .then(|| f[1])
+            })
+            .collect();
+        assert_eq!(
+            listening,
+            [format!("0100007F:{port:04X}").as_str()],
+            "{tcp}"
+        );
+    }
 
     // The server says who it is and that it has parameters; the views are advertised.
     let deadline = Instant::now() + Duration::from_secs(60);

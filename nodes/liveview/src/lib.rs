@@ -591,7 +591,22 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         invalid: 0,
     };
     let result = serve(ctx, &mut live, &server, &subs_rx, &url);
+    // The readers hand over what is still queued (the run's last frames and maps); serve it
+    // while they finish, or a full channel would keep them from finishing at all.
     live.stop.store(true, Ordering::SeqCst);
+    loop {
+        match live.rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(m) => {
+                if let Err(e) = live.handle(ctx, &server, m) {
+                    tracing::warn!("while stopping: {e}");
+                }
+            }
+            Err(_) if live.threads.iter().all(JoinHandle::is_finished) && live.rx.is_empty() => {
+                break;
+            }
+            Err(_) => {}
+        }
+    }
     for h in live.threads.drain(..) {
         if let Ok(Err(e)) = h.join() {
             tracing::warn!("reader stopped with an error: {e}");
