@@ -20,7 +20,6 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use cardiotwin_msgs::vm_frame::VmFrameView;
@@ -28,13 +27,13 @@ use cardiotwin_msgs::{Message, NodeStatus, ParamDecl, Params};
 use cardiotwin_node_recorder::types::PARAMS_PREFIX;
 use cardiotwin_node_recorder::views::{self, EcgPlots, ViewMessage, Views};
 use cardiotwin_node_recorder::{
-    Incoming, KeepFn, TypeInfo, channel_topic, spawn_reader, type_for_topic,
+    Incoming, KeepFn, Readers, TypeInfo, channel_topic, type_for_topic,
 };
 use cardiotwin_runtime::bus::check_name;
 use cardiotwin_runtime::{
     AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamClient, ParamSpec,
 };
-use crossbeam_channel::{Receiver, Sender, bounded, unbounded};
+use crossbeam_channel::{Receiver, Sender, unbounded};
 use foxglove::websocket::{
     AnyClient, Capability, ChannelView, Client, GetParametersResponder, Parameter,
     ParameterHandler, ParameterValue, ServerListener, SetParametersResponder,
@@ -280,10 +279,7 @@ struct LiveView {
     /// The last message of each latest-value topic, for viewers that subscribe later.
     latest: HashMap<String, (u64, Vec<u8>)>,
     subs: Vec<Sub>,
-    threads: Vec<JoinHandle<Result<(), BusError>>>,
-    tx: Sender<Incoming>,
-    rx: Receiver<Incoming>,
-    stop: Arc<AtomicBool>,
+    readers: Readers,
     param_nodes: BTreeSet<String>,
     /// The node whose heart is shown (the source of the last Anatomy), and every node that
     /// has published one.
@@ -408,13 +404,7 @@ impl LiveView {
             topic: topic.to_string(),
             info,
         });
-        self.threads.push(spawn_reader(
-            idx,
-            raw,
-            self.tx.clone(),
-            self.stop.clone(),
-            keep,
-        ));
+        self.readers.spawn(idx, raw, keep);
         Ok(())
     }
 
@@ -571,17 +561,13 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         let (declared, server, stop) = (declared.clone(), server.clone(), editing.clone());
         std::thread::spawn(move || serve_edits(client, edits_rx, declared, server, stop))
     };
-    let (tx, rx) = bounded(1024);
     let mut live = LiveView {
         fox,
         views: Views::new(1, ecg_plots),
         channels: HashMap::new(),
         latest: HashMap::new(),
         subs: Vec::new(),
-        threads: Vec::new(),
-        tx,
-        rx,
-        stop: Arc::new(AtomicBool::new(false)),
+        readers: Readers::default(),
         param_nodes: BTreeSet::new(),
         following: None,
         heart_sources: BTreeSet::new(),
@@ -591,27 +577,13 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         invalid: 0,
     };
     let result = serve(ctx, &mut live, &server, &subs_rx, &url);
-    // The readers hand over what is still queued (the run's last frames and maps); serve it
-    // while they finish, or a full channel would keep them from finishing at all.
-    live.stop.store(true, Ordering::SeqCst);
-    loop {
-        match live.rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(m) => {
-                if let Err(e) = live.handle(ctx, &server, m) {
-                    tracing::warn!("while stopping: {e}");
-                }
-            }
-            Err(_) if live.threads.iter().all(JoinHandle::is_finished) && live.rx.is_empty() => {
-                break;
-            }
-            Err(_) => {}
+    // What the readers still hand over (the run's last frames and maps) is served too.
+    let mut readers = std::mem::take(&mut live.readers);
+    readers.drain(|m| {
+        if let Err(e) = live.handle(ctx, &server, m) {
+            tracing::warn!("while stopping: {e}");
         }
-    }
-    for h in live.threads.drain(..) {
-        if let Ok(Err(e)) = h.join() {
-            tracing::warn!("reader stopped with an error: {e}");
-        }
-    }
+    });
     editing.store(true, Ordering::SeqCst);
     match editor.join() {
         Ok(Err(e)) => tracing::warn!("parameter editor stopped with an error: {e}"),
@@ -653,22 +625,13 @@ fn serve(
         },
     )?;
     while !ctx.should_stop() {
-        match live.rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(m) => live.handle(ctx, server, m)?,
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
-            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+        if let Some(m) = live.readers.recv(Duration::from_millis(50)) {
+            live.handle(ctx, server, m)?;
         }
         while let Ok((sink, topic)) = subscribed.try_recv() {
             live.catch_up(sink, &topic);
         }
-        if let Some(i) = live.threads.iter().position(JoinHandle::is_finished) {
-            let h = live.threads.swap_remove(i);
-            match h.join() {
-                Ok(Ok(())) => {}
-                Ok(Err(e)) => return Err(e.into()),
-                Err(_) => return Err(NodeError::Compute("a reader thread panicked".into())),
-            }
-        }
+        live.readers.check()?;
         let (clients, served) = (server.client_count(), live.served);
         let changed = ctx.tick(
             || NodeProgress {

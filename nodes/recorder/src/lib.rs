@@ -152,9 +152,85 @@ struct Sub {
     channel: Option<u16>,
 }
 
+/// The reader threads of a node that listens to many topics (the recorder, the live view):
+/// one thread per subscription, all handing payloads to one bounded channel.
+#[derive(Debug)]
+pub struct Readers {
+    tx: Sender<Incoming>,
+    rx: Receiver<Incoming>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<Result<(), BusError>>>,
+}
+
+impl Default for Readers {
+    fn default() -> Self {
+        let (tx, rx) = bounded(1024);
+        Self {
+            tx,
+            rx,
+            stop: Arc::new(AtomicBool::new(false)),
+            threads: Vec::new(),
+        }
+    }
+}
+
+impl Readers {
+    /// Reads `raw` on a thread of its own; its payloads come out of [`recv`](Self::recv)
+    /// tagged `sub`. `keep`, if given, drops payloads before they are copied.
+    pub fn spawn(&mut self, sub: usize, raw: Box<dyn RawSubscriber>, keep: Option<KeepFn>) {
+        self.threads.push(spawn_reader(
+            sub,
+            raw,
+            self.tx.clone(),
+            self.stop.clone(),
+            keep,
+        ));
+    }
+
+    /// The next payload, if one arrives within `timeout`.
+    pub fn recv(&self, timeout: Duration) -> Option<Incoming> {
+        self.rx.recv_timeout(timeout).ok()
+    }
+
+    /// Fails when a reader has stopped on its own: with its bus error, or because it panicked.
+    pub fn check(&mut self) -> Result<(), NodeError> {
+        if let Some(i) = self.threads.iter().position(JoinHandle::is_finished) {
+            let h = self.threads.swap_remove(i);
+            match h.join() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => return Err(e.into()),
+                Err(_) => return Err(NodeError::Compute("a reader thread panicked".into())),
+            }
+        }
+        Ok(())
+    }
+
+    /// Stops the readers and hands `handle` what they still deliver until every one has
+    /// finished (received meanwhile, so a full channel cannot keep them from finishing).
+    pub fn drain(&mut self, mut handle: impl FnMut(Incoming)) {
+        self.stop.store(true, Ordering::SeqCst);
+        loop {
+            match self.rx.recv_timeout(Duration::from_millis(20)) {
+                Ok(m) => handle(m),
+                Err(_)
+                    if self.threads.iter().all(JoinHandle::is_finished) && self.rx.is_empty() =>
+                {
+                    break;
+                }
+                Err(_) => {}
+            }
+        }
+        for h in self.threads.drain(..) {
+            if let Ok(Err(e)) = h.join() {
+                tracing::warn!("reader stopped with an error: {e}");
+            }
+        }
+    }
+}
+
 /// Receives on one subscriber until `stop`, then drains what is already queued; `keep`, if
 /// given, drops payloads before they are copied.
-pub fn spawn_reader(
+fn spawn_reader(
     sub: usize,
     mut raw: Box<dyn RawSubscriber>,
     tx: Sender<Incoming>,
@@ -195,10 +271,7 @@ struct Recorder {
     /// View topic -> its JSON channel in the bag.
     view_channels: BTreeMap<String, u16>,
     subs: Vec<Sub>,
-    threads: Vec<JoinHandle<Result<(), BusError>>>,
-    tx: Sender<Incoming>,
-    rx: Receiver<Incoming>,
-    stop: Arc<AtomicBool>,
+    readers: Readers,
     /// Nodes whose params-<node> topic is subscribed.
     param_nodes: BTreeSet<String>,
     record_params: bool,
@@ -240,13 +313,7 @@ impl Recorder {
             info,
             channel,
         });
-        self.threads.push(spawn_reader(
-            idx,
-            raw,
-            self.tx.clone(),
-            self.stop.clone(),
-            vm_stride.map(keep_vm_stride),
-        ));
+        self.readers.spawn(idx, raw, vm_stride.map(keep_vm_stride));
         Ok(())
     }
 
@@ -469,16 +536,12 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     } else {
         None
     };
-    let (tx, rx) = bounded(1024);
     let mut rec = Recorder {
         bag,
         views,
         view_channels,
         subs: Vec::new(),
-        threads: Vec::new(),
-        tx,
-        rx,
-        stop: Arc::new(AtomicBool::new(false)),
+        readers: Readers::default(),
         param_nodes: BTreeSet::new(),
         record_params: topics.iter().any(|t| t == "params"),
         last_params: BTreeMap::new(),
@@ -486,7 +549,6 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     };
     let result = record(ctx, &mut rec, &topics, vm_stride, &nodes);
     // Whatever happened, stop the readers and close the file properly.
-    rec.stop.store(true, Ordering::SeqCst);
     let drained = drain(ctx, &mut rec);
     let Recorder {
         bag,
@@ -568,20 +630,11 @@ fn record(
         },
     )?;
     while !ctx.should_stop() {
-        match rec.rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(m) => rec.handle(ctx, m)?,
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
-            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+        if let Some(m) = rec.readers.recv(Duration::from_millis(100)) {
+            rec.handle(ctx, m)?;
         }
         rec.bag.flush_if_due().map_err(bag_err)?;
-        if let Some(i) = rec.threads.iter().position(JoinHandle::is_finished) {
-            let h = rec.threads.swap_remove(i);
-            match h.join() {
-                Ok(Ok(())) => {}
-                Ok(Err(e)) => return Err(e.into()),
-                Err(_) => return Err(NodeError::Compute("a reader thread panicked".into())),
-            }
-        }
+        rec.readers.check()?;
         let messages = rec.bag.messages();
         ctx.tick(
             || NodeProgress {
@@ -594,27 +647,14 @@ fn record(
     Ok(())
 }
 
-/// After `stop`: records what the readers still deliver until every one has finished.
+/// Stops the readers and records what they still deliver until every one has finished.
 fn drain(ctx: &NodeContext, rec: &mut Recorder) -> Result<(), NodeError> {
     let mut first_err = None;
-    loop {
-        match rec.rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(m) => {
-                if let Err(e) = rec.handle(ctx, m) {
-                    first_err.get_or_insert(e);
-                }
-                continue;
-            }
-            Err(_) if rec.threads.iter().all(JoinHandle::is_finished) && rec.rx.is_empty() => {
-                break;
-            }
-            Err(_) => {}
+    let mut readers = std::mem::take(&mut rec.readers);
+    readers.drain(|m| {
+        if let Err(e) = rec.handle(ctx, m) {
+            first_err.get_or_insert(e);
         }
-    }
-    for h in rec.threads.drain(..) {
-        if let Ok(Err(e)) = h.join() {
-            tracing::warn!("reader stopped with an error: {e}");
-        }
-    }
+    });
     first_err.map_or(Ok(()), Err)
 }
