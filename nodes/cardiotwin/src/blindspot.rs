@@ -2,6 +2,7 @@
 //! of where its ST elevation (and QRS, Tpeak-Tend) can be seen: pictures, tables, a Foxglove
 //! point cloud and a summary.
 
+use cardiotwin_study::svg::{diverging, escape};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -405,24 +406,6 @@ impl Field {
             Self::Tpte | Self::Qrs => "ms",
         }
     }
-}
-
-/// A diverging colour for `v` in [-1, 1]: blue, white, red.
-fn diverging(v: f64) -> String {
-    let v = v.clamp(-1.0, 1.0);
-    let (r, g, b) = if v >= 0.0 {
-        (1.0, 1.0 - v, 1.0 - v)
-    } else {
-        (1.0 + v, 1.0 + v, 1.0)
-    };
-    let c = |x: f64| (x * 255.0).round() as u8;
-    format!("#{:02x}{:02x}{:02x}", c(r), c(g), c(b))
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
 }
 
 /// The unrolled chest (arc length across, height up) coloured by one field; for ST, the

@@ -9,6 +9,7 @@ mod ecg_bag;
 mod introspect;
 mod launch;
 mod param;
+mod study;
 mod sweep;
 
 use clap::{Parser, Subcommand};
@@ -65,6 +66,12 @@ pub enum Command {
     /// each; pictures (SVG), tables, a Foxglove point cloud and the distance of each standard
     /// electrode and each study placement from the elevated region.
     Blindspot(blindspot::BlindspotArgs),
+    /// Reproduce the paper's study: run a study file's sweep (resumable, local or remote
+    /// workers), then its analysis (biomarkers by sex, QRS prolongation, diagnosis changes
+    /// with heart position, regressions on anatomy with each factor's share of the sex
+    /// difference, anatomy-aware ST thresholds) and a self-contained HTML report with CSV
+    /// tables. `--set stage.param=value` changes one assumption.
+    Study(study::StudyArgs),
 }
 
 /// Parses `args` and runs the command; returns the process exit status.
@@ -118,5 +125,6 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Param(c) => param::run(c),
         Command::Sweep(a) => sweep::run(&a),
         Command::Blindspot(a) => blindspot::run(&a),
+        Command::Study(a) => study::run(&a),
     }
 }

@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use anyhow::Context;
 use cardiotwin_node_control::{
-    CONTROL_KIND, ResultStore, SweepEvent, SweepSpec, control_param_specs, run_job, slurm,
-    summary_lines,
+    CONTROL_KIND, ResultStore, SweepEvent, SweepOutcome, SweepSpec, control_param_specs, run_job,
+    slurm, summary_lines,
 };
 use cardiotwin_runtime::{NodeContext, NodeOptions, ShutdownFlag, TransportKind, open_transport};
 
@@ -259,6 +259,58 @@ fn stop_workers(children: &mut [std::process::Child]) {
 }
 
 fn run_with_workers(spec: &SweepSpec, a: &SweepArgs) -> anyhow::Result<i32> {
+    let Some(outcome) = sweep_with_workers(spec, a)? else {
+        return Ok(130);
+    };
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&outcome)?);
+    } else {
+        print_outcome(&outcome);
+    }
+    Ok(exit_code(&outcome))
+}
+
+/// The exit status of a sweep: 130 interrupted, 1 with failed jobs, else 0.
+pub(crate) fn exit_code(outcome: &SweepOutcome) -> i32 {
+    if outcome.interrupted {
+        130
+    } else if outcome.failed.is_empty() {
+        0
+    } else {
+        1
+    }
+}
+
+/// The summary lines, where the tables went, and the failures.
+pub(crate) fn print_outcome(outcome: &SweepOutcome) {
+    for l in &outcome.summary {
+        println!("{l}");
+    }
+    if let Some(t) = &outcome.tables {
+        println!(
+            "{} of {} jobs stored ({} now, {} resumed, {} re-queued, {} duplicates dropped) in {:.1} s: {} and {}",
+            t.jobs,
+            outcome.jobs,
+            outcome.done_now,
+            outcome.already_done,
+            outcome.requeued,
+            outcome.duplicates_dropped,
+            outcome.wall_s,
+            t.csv.display(),
+            t.jsonl.display()
+        );
+    }
+    for (job, e) in &outcome.failed {
+        println!("failed: {job}: {e}");
+    }
+}
+
+/// Runs `spec` on the control node with `a.workers` local workers (and any remote ones) and
+/// a progress bar; `None` when interrupted before the sweep started.
+pub(crate) fn sweep_with_workers(
+    spec: &SweepSpec,
+    a: &SweepArgs,
+) -> anyhow::Result<Option<SweepOutcome>> {
     let mut opts = a.opts.clone();
     if opts.session == "local" {
         // Its own session, so two sweeps on one host never trade work.
@@ -297,7 +349,7 @@ fn run_with_workers(spec: &SweepSpec, a: &SweepArgs) -> anyhow::Result<i32> {
         )?
     {
         stop_workers(&mut children);
-        return Ok(130);
+        return Ok(None);
     }
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(
@@ -360,36 +412,5 @@ fn run_with_workers(spec: &SweepSpec, a: &SweepArgs) -> anyhow::Result<i32> {
     );
     bar.finish_and_clear();
     stop_workers(&mut children);
-    let outcome = outcome?;
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&outcome)?);
-    } else {
-        for l in &outcome.summary {
-            println!("{l}");
-        }
-        if let Some(t) = &outcome.tables {
-            println!(
-                "{} of {} jobs stored ({} now, {} resumed, {} re-queued, {} duplicates dropped) in {:.1} s: {} and {}",
-                t.jobs,
-                outcome.jobs,
-                outcome.done_now,
-                outcome.already_done,
-                outcome.requeued,
-                outcome.duplicates_dropped,
-                outcome.wall_s,
-                t.csv.display(),
-                t.jsonl.display()
-            );
-        }
-        for (job, e) in &outcome.failed {
-            println!("failed: {job}: {e}");
-        }
-    }
-    Ok(if outcome.interrupted {
-        130
-    } else if outcome.failed.is_empty() {
-        0
-    } else {
-        1
-    })
+    Ok(Some(outcome?))
 }

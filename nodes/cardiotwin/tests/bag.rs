@@ -630,6 +630,124 @@ fn sigkilled_recorder_leaves_a_bag_that_repair_completes() {
     }
 }
 
+/// A full disk, as the kernel reports it to a process over its file-size limit (EFBIG, with
+/// SIGXFSZ ignored so the write fails rather than kills): the recorder stops with an error that
+/// names the bag and the cause, and what it wrote before is readable and repairable. Over
+/// Zenoh on loopback: iceoryx2's shared-memory files would meet the same limit.
+#[test]
+fn a_full_disk_stops_the_recorder_with_a_named_error_and_the_bag_so_far_intact() {
+    use cardiotwin_runtime::{Bus, NodeOptions, Subscriber, TransportKind, open_transport};
+    let session = format!("full-{}", std::process::id());
+    let dir = temp_dir();
+    let path = dir.join("full.mcap");
+    let _ = std::fs::remove_file(&path);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut opts = NodeOptions::new(&session, TransportKind::Zenoh);
+    opts.zenoh_listen = vec![endpoint.clone()];
+    let transport = open_transport(&opts, "test").expect("zenoh on loopback");
+    // 2 MiB of file: room for a chunk or two, not for the 4 MiB published below.
+    let script = format!(
+        "trap '' XFSZ; ulimit -f 2048; exec \"$0\" node recorder --name recorder --session {session} --transport zenoh --zenoh-connect {endpoint} --param topics=ecg,status --param bag={}",
+        path.display()
+    );
+    let mut rec = Command::new("bash")
+        .args(["-c", &script, env!("CARGO_BIN_EXE_cardiotwin")])
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("recorder starts");
+    let bus = Bus::new(transport, &session, "test").expect("bus");
+    let mut status: Subscriber<cardiotwin_msgs::NodeStatus> = bus.subscriber().expect("status");
+    let mut ecg = bus.publisher::<EcgBlock>().expect("publisher");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Ok(Some(st)) = rec.try_wait() {
+            let mut err = String::new();
+            if let Some(mut e) = rec.stderr.take() {
+                let _ = std::io::Read::read_to_string(&mut e, &mut err);
+            }
+            panic!("the recorder exited before recording ({st}): {err}");
+        }
+        assert!(Instant::now() < deadline, "recorder never reported running");
+        if let Some(s) = status.recv(Duration::from_millis(200)).expect("recv")
+            && s.node == "recorder"
+            && s.state == "running"
+        {
+            break;
+        }
+    }
+    let mut published = 0;
+    for i in 0..20 {
+        if matches!(rec.try_wait(), Ok(Some(_))) {
+            break;
+        }
+        let mut m = EcgBlock {
+            n_samples: 100,
+            // Noise, so compression cannot make the 2.5 MiB fit.
+            samples: (0..43 * 12 * 100u64)
+                .map(|k| {
+                    let h = (k + 1 + 100_000 * i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                    (h >> 40) as f32 * 1e-6
+                })
+                .collect(),
+            ..EcgBlock::default()
+        };
+        ecg.publish(&mut m).expect("publish");
+        published += 1;
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    drop(ecg);
+    let st = wait_exit(
+        &mut rec,
+        "recorder on a full disk",
+        Instant::now() + Duration::from_secs(30),
+    );
+    let mut err = String::new();
+    if let Some(mut e) = rec.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut err);
+    }
+    assert!(
+        !st.success(),
+        "the recorder must fail on a full disk: {err}"
+    );
+    assert!(
+        err.contains(&path.display().to_string()) && err.contains("File too large"),
+        "the error names the bag and the cause: {err}"
+    );
+    let written = std::fs::metadata(&path).expect("bag").len();
+    assert!(written <= 2048 * 1024, "{written}");
+
+    let o = cardiotwin()
+        .args(["bag", "info", "--json"])
+        .arg(&path)
+        .output()
+        .expect("runs");
+    assert!(
+        o.status.success(),
+        "info on the bag of a full disk: {}",
+        text(&o)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["complete"], false, "{v}");
+    let repaired = dir.join("full-repaired.mcap");
+    let o = cardiotwin()
+        .args(["bag", "repair", "--json"])
+        .arg(&path)
+        .arg(&repaired)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "repair: {}", text(&o));
+    let ecg_count = messages(&repaired)
+        .iter()
+        .filter(|(t, _)| t == "ecg")
+        .count();
+    assert!(
+        ecg_count > 0 && ecg_count < published,
+        "the chunks written before the disk filled are kept ({ecg_count} of {published})"
+    );
+}
+
 #[test]
 fn corrupt_and_truncated_bags_give_clear_errors() {
     let dir = temp_dir();

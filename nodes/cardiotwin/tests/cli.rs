@@ -2,7 +2,7 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufReader, Read};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -122,21 +122,9 @@ role = "task"
 wait_for = "nobody"
 "#,
     );
-    let mut child = cardiotwin()
-        .arg("launch")
-        .arg(&p)
-        .arg("--json")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("launch starts");
-    let stderr = child.stderr.take().expect("stderr");
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    let reader = std::thread::spawn(move || {
-        for l in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = tx.send(l);
-        }
-    });
+    let mut launch = cardiotwin();
+    launch.arg("launch").arg(&p).arg("--json");
+    let (mut child, rx) = common::spawn_logged(launch);
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut log = Vec::new();
     let mut solver_pid = None;
@@ -168,8 +156,7 @@ wait_for = "nobody"
         .read_to_string(&mut out)
         .expect("report");
     let code = child.wait().expect("launcher exits");
-    let _ = reader.join();
-    log.extend(rx.try_iter());
+    log.extend(rx.iter());
     assert_eq!(code.code(), Some(1), "session must fail: {log:#?}");
     let report: serde_json::Value = serde_json::from_str(&out).expect("JSON report");
     assert_eq!(report["outcome"]["node"], "solver", "{report}");

@@ -4,12 +4,11 @@
 mod common;
 
 use std::collections::BTreeSet;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use common::{cardiotwin, stderr_of, stdout_of, temp_dir};
+use common::{cardiotwin, spawn_logged, stderr_of, stdout_of, temp_dir};
 use serde_json::Value;
 
 /// Two subjects x two scenarios (x `vary`), baseline + two transforms, a 4 mm heart and
@@ -165,24 +164,6 @@ fn small_sweep_produces_the_table_and_a_rerun_resumes() {
     assert_eq!(outcome["already_done"], 4, "{outcome}");
     assert_eq!(outcome["done_now"], 0, "{outcome}");
     assert_complete(&out, 4);
-}
-
-fn spawn_logged(mut cmd: std::process::Command) -> (Child, std::sync::mpsc::Receiver<String>) {
-    let mut child = cmd
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawns");
-    let (tx, rx) = std::sync::mpsc::channel();
-    let err = child.stderr.take().expect("stderr");
-    std::thread::spawn(move || {
-        for line in BufReader::new(err).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    (child, rx)
 }
 
 /// Waits for a log line containing `needle`; returns the lines seen.
@@ -498,9 +479,10 @@ fn bad_sweep_files_and_folders_are_named() {
 fn the_study_sweep_is_two_hundred_simulations() {
     let out = temp_dir("sweep").join("study-slurm");
     let _ = std::fs::remove_dir_all(&out);
-    let text = std::fs::read_to_string(common::repo_root().join("launch_configs/study.toml"))
-        .expect("study.toml");
-    let file = temp_dir("sweep").join("study.toml");
+    let text =
+        std::fs::read_to_string(common::repo_root().join("launch_configs/study-smith2025.toml"))
+            .expect("study-smith2025.toml");
+    let file = temp_dir("sweep").join("study-smith2025.toml");
     std::fs::write(
         &file,
         text.replace(

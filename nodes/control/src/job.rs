@@ -13,6 +13,7 @@ use cardiotwin_runtime::NodeError;
 use serde::{Deserialize, Serialize};
 
 use crate::SweepError;
+use crate::geometry::HeartGeometry;
 use crate::spec::{Job, Scenario};
 
 /// One lead's biomarkers; `None` where the delineator found no such point.
@@ -31,6 +32,17 @@ pub struct LeadResult {
     pub tpte_ms: Option<f64>,
     pub t_amplitude_mv: Option<f64>,
     pub flags: Vec<String>,
+    /// Precordial leads: the exploring electrode's distance to the heart's centre in cardiac
+    /// lengths; with a zone, its distance to the zone's centre, in mm and in cardiac lengths,
+    /// and its lead axis's angle to the zone's normal (see [`crate::geometry`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub centre_relative_distance: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zone_distance_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zone_relative_distance: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zone_angle_deg: Option<f64>,
 }
 
 /// The diagnosis of one electrode set.
@@ -69,6 +81,33 @@ pub struct JobResult {
     pub wall_s: f64,
     pub cell_steps_per_s: f64,
     pub sets: Vec<SetResult>,
+    /// The heart's centre and size, and its ischemic or infarcted zone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometry: Option<HeartGeometry>,
+    /// The baseline placement's twelve leads, for the report's example traces.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub baseline_ecg: Option<EcgTrace>,
+    /// Electrode sets left out because an electrode lies in or on the tissue.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub excluded_sets: Vec<ExcludedSet>,
+}
+
+/// An electrode placement a job could not compute, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExcludedSet {
+    pub set_id: u32,
+    pub set_name: String,
+    pub reason: String,
+}
+
+/// Twelve leads of one electrode set: the delineated beat.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EcgTrace {
+    /// Sim time of the first sample; the set's delineated times count from it.
+    pub t0_ms: f64,
+    pub sample_rate_hz: f64,
+    /// Lead name -> samples, mV.
+    pub leads_mv: std::collections::BTreeMap<String, Vec<f32>>,
 }
 
 impl JobResult {
@@ -117,6 +156,10 @@ pub(crate) fn set_result(d: &Diagnosis, name: &str) -> SetResult {
                 tpte_ms: finite(l.tpte_ms),
                 t_amplitude_mv: finite(l.t_amplitude_mv),
                 flags: l.flags.clone(),
+                centre_relative_distance: None,
+                zone_distance_mm: None,
+                zone_relative_distance: None,
+                zone_angle_deg: None,
             })
             .collect(),
     }
@@ -169,6 +212,7 @@ pub fn run_job(
     let mut vm = vec![0.0_f32; cells];
     let mut traces = RunTraces::default();
     let mut messages = JobMessages::default();
+    let mut sample_rate_hz = 0.0;
     let sim_started = Instant::now();
     for k in 0..=frames {
         if cancel.load(Ordering::Relaxed) {
@@ -182,6 +226,7 @@ pub fn run_job(
         run.sim.write_vm_mv(&mut vm);
         watch.frame(t, run.beat_at(t), k == frames, &vm);
         if let Some(block) = stream.push(t, &vm, k == frames).map_err(fail)? {
+            sample_rate_hz = block.sample_rate_hz;
             traces.add(&block).map_err(fail)?;
             messages.ecg.push(block);
         }
@@ -225,6 +270,53 @@ pub fn run_job(
         .map_err(fail)?;
     let names: std::collections::BTreeMap<u32, &str> =
         sets.sets.iter().map(|s| (s.id, s.name.as_str())).collect();
+    let geometry = HeartGeometry::of(&run.mesh, anatomy.myocardial_volume_ml);
+    let mut set_results: Vec<SetResult> = messages
+        .diagnoses
+        .iter()
+        .map(|d| set_result(d, names.get(&d.electrode_set_id).copied().unwrap_or("")))
+        .collect();
+    if let Some(h) = &geometry {
+        for s in &mut set_results {
+            for (lead, g) in h.precordial(&sets, s.set_id) {
+                if let Some(l) = s.leads.iter_mut().find(|l| l.lead == lead) {
+                    l.centre_relative_distance = Some(g.centre_relative_distance);
+                    l.zone_distance_mm = g.zone.map(|z| z.distance_mm);
+                    l.zone_relative_distance = g.zone.map(|z| z.relative_distance);
+                    l.zone_angle_deg = g.zone.map(|z| z.angle_deg);
+                }
+            }
+        }
+    }
+    // From the delineated beat's start (the diagnosis counts its times from there), or the
+    // whole run when the delineator found the last beat itself (times from the first sample).
+    let t0 = traces.t0_ms.unwrap_or(0.0);
+    let beat_start_ms = diagnosis.f64("beat_start_ms");
+    let (trace_t0, skip) = if beat_start_ms >= 0.0 {
+        let skip = ((beat_start_ms - t0) * sample_rate_hz / 1000.0)
+            .round()
+            .max(0.0) as usize;
+        (beat_start_ms, skip)
+    } else {
+        (t0, 0)
+    };
+    let baseline_ecg = sets
+        .sets
+        .first()
+        .and_then(|s| traces.sets.get(&s.id))
+        .map(|set| EcgTrace {
+            t0_ms: trace_t0,
+            sample_rate_hz,
+            leads_mv: set
+                .iter()
+                .map(|(lead, v)| {
+                    (
+                        lead.clone(),
+                        v.iter().skip(skip).map(|&x| x as f32).collect(),
+                    )
+                })
+                .collect(),
+        });
     let result = JobResult {
         job_id: job.id.clone(),
         index: job.index,
@@ -242,10 +334,17 @@ pub fn run_job(
         host: cardiotwin_runtime::hostname(),
         wall_s: started.elapsed().as_secs_f64(),
         cell_steps_per_s: frames as f64 * steps_per_frame * cells as f64 / sim_wall.max(1e-9),
-        sets: messages
-            .diagnoses
+        sets: set_results,
+        geometry,
+        baseline_ecg,
+        excluded_sets: stream
+            .excluded()
             .iter()
-            .map(|d| set_result(d, names.get(&d.electrode_set_id).copied().unwrap_or("")))
+            .map(|(set_id, set_name, reason)| ExcludedSet {
+                set_id: *set_id,
+                set_name: set_name.clone(),
+                reason: reason.clone(),
+            })
             .collect(),
     };
     Ok((result, messages))

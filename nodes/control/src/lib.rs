@@ -9,6 +9,7 @@
 //! themselves and their current job in their NodeStatus.
 
 pub mod blindspot;
+pub mod geometry;
 pub mod job;
 pub mod slurm;
 pub mod spec;
@@ -318,7 +319,8 @@ pub fn run_sweep(
     let mut results_sub = ctx.bus.subscriber::<SweepCommand>()?;
     let mut commands = ctx.bus.publisher::<SweepCommand>()?;
     let mut workers: BTreeMap<String, WorkerSeen> = BTreeMap::new();
-    let mut assigned: BTreeMap<String, (String, Instant)> = BTreeMap::new();
+    // Job -> (worker, when assigned, whether the worker has since said it runs it).
+    let mut assigned: BTreeMap<String, (String, Instant, bool)> = BTreeMap::new();
     let mut failed = BTreeMap::new();
     let mut requeued = 0;
     let mut duplicates = 0;
@@ -353,11 +355,21 @@ pub fn run_sweep(
                     fraction: st.progress.clamp(0.0, 1.0),
                 });
             }
-            // A worker that says it is idle well after it was given a job never got it.
+            if let Some(j) = &busy_with
+                && let Some(a) = assigned.get_mut(j)
+                && a.0 == st.node
+            {
+                a.2 = true;
+            }
+            // A worker that says it is idle well after it was given a job, and never said it
+            // ran it, never got it. (Idle after running it means its result is on the way:
+            // status and results are different topics, so either may arrive first.)
             if busy_with.is_none() {
                 let lost: Vec<String> = assigned
                     .iter()
-                    .filter(|(_, (w, at))| w == &st.node && at.elapsed() > Duration::from_secs(5))
+                    .filter(|(_, (w, at, ran))| {
+                        w == &st.node && !ran && at.elapsed() > Duration::from_secs(5)
+                    })
                     .map(|(j, _)| j.clone())
                     .collect();
                 for j in lost {
@@ -439,7 +451,7 @@ pub fn run_sweep(
             workers.remove(&w);
             let lost: Vec<String> = assigned
                 .iter()
-                .filter(|(_, (aw, _))| aw == &w)
+                .filter(|(_, (aw, _, _))| aw == &w)
                 .map(|(j, _)| j.clone())
                 .collect();
             for j in &lost {
@@ -454,7 +466,7 @@ pub fn run_sweep(
         }
         let idle: Vec<String> = workers
             .iter()
-            .filter(|(n, w)| w.busy_with.is_none() && !assigned.values().any(|(aw, _)| aw == *n))
+            .filter(|(n, w)| w.busy_with.is_none() && !assigned.values().any(|(aw, _, _)| aw == *n))
             .map(|(n, _)| n.clone())
             .collect();
         for w in idle {
@@ -474,7 +486,7 @@ pub fn run_sweep(
                 ..SweepCommand::default()
             };
             commands.publish(&mut cmd)?;
-            assigned.insert(job.id.clone(), (w.clone(), Instant::now()));
+            assigned.insert(job.id.clone(), (w.clone(), Instant::now(), false));
             events(SweepEvent::JobStarted {
                 job: &job.id,
                 worker: &w,

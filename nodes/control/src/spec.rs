@@ -97,6 +97,10 @@ struct SweepFile {
     /// `"stage.param" = [values]`: every combination, times subjects x scenarios.
     #[serde(default)]
     vary: BTreeMap<String, Vec<toml::Value>>,
+    /// The analysis and report of `cardiotwin study` (cardiotwin-study checks it); a sweep
+    /// runs the same jobs with or without it.
+    #[serde(default, rename = "study")]
+    _study: toml::Table,
 }
 
 #[derive(Debug, Deserialize)]

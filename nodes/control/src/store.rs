@@ -152,6 +152,11 @@ impl ResultStore {
                 "qt_ms",
                 "tpte_ms",
                 "t_amplitude_mv",
+                "myocardial_volume_ml",
+                "centre_relative_distance",
+                "zone_distance_mm",
+                "zone_relative_distance",
+                "zone_angle_deg",
             ]
             .map(String::from),
         );
@@ -203,6 +208,11 @@ impl ResultStore {
                         opt(l.qt_ms),
                         opt(l.tpte_ms),
                         opt(l.t_amplitude_mv),
+                        format!("{}", r.myocardial_volume_ml),
+                        opt(l.centre_relative_distance),
+                        opt(l.zone_distance_mm),
+                        opt(l.zone_relative_distance),
+                        opt(l.zone_angle_deg),
                     ]);
                     let quoted: Vec<String> = row.iter().map(|c| csv_cell(c)).collect();
                     writeln!(csv, "{}", quoted.join(",")).ok();
@@ -284,8 +294,15 @@ mod tests {
                     tpte_ms: None,
                     t_amplitude_mv: None,
                     flags: vec![],
+                    centre_relative_distance: Some(1.5),
+                    zone_distance_mm: Some(90.0),
+                    zone_relative_distance: Some(2.0),
+                    zone_angle_deg: Some(30.0),
                 }],
             }],
+            geometry: None,
+            baseline_ecg: None,
+            excluded_sets: vec![],
         }
     }
 

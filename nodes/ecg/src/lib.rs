@@ -69,6 +69,8 @@ fn sets_of(msg: &ElectrodeSets) -> Result<Vec<ElectrodeSet>, NodeError> {
 pub struct EcgStream {
     matrix: LeadFieldMatrix,
     set_ids: Vec<u32>,
+    /// Sets left out because an electrode lies in the tissue: (set id, name, why).
+    excluded: Vec<(u32, String, String)>,
     scale_name: &'static str,
     scale_factor: f64,
     block_samples: usize,
@@ -114,21 +116,51 @@ impl EcgStream {
             EcgScale::Empirical { factor } => ("paper-0.0392", factor),
         };
         let started = std::time::Instant::now();
-        let matrix =
-            LeadFieldMatrix::build(mesh, &Conductivity::NIEDERER_2011, sets_of(sets)?, scale)
-                .map_err(|e| NodeError::Compute(e.to_string()))?;
+        let all = sets_of(sets)?;
+        // A placement that puts an electrode in the tissue (a large translation of a heart
+        // that sits close to the chest) has no valid pseudo-ECG: leave it out and say so,
+        // rather than lose the run's other placements.
+        let checks = cardiotwin_ecg::check_sets(mesh, &Conductivity::NIEDERER_2011, &all)
+            .map_err(|e| NodeError::Compute(e.to_string()))?;
+        let mut kept = Vec::new();
+        let mut set_ids = Vec::new();
+        let mut excluded = Vec::new();
+        for ((set, msg), check) in all.into_iter().zip(&sets.sets).zip(checks) {
+            match check {
+                Ok(()) => {
+                    kept.push(set);
+                    set_ids.push(msg.id);
+                }
+                Err(e) => {
+                    tracing::warn!("electrode set {} ({}) left out: {e}", msg.id, msg.name);
+                    excluded.push((msg.id, msg.name.clone(), e.to_string()));
+                }
+            }
+        }
+        if kept.is_empty() {
+            return Err(NodeError::Input {
+                what: "ElectrodeSets".into(),
+                reason: format!(
+                    "every electrode set has an electrode in or on the tissue: {}",
+                    excluded.first().map_or("", |e| e.2.as_str())
+                ),
+            });
+        }
+        let matrix = LeadFieldMatrix::build(mesh, &Conductivity::NIEDERER_2011, kept, scale)
+            .map_err(|e| NodeError::Compute(e.to_string()))?;
         tracing::info!(
-            sets = sets.sets.len(),
+            sets = set_ids.len(),
             cells = mesh.len(),
             mib = matrix.memory_bytes() / (1 << 20),
             "lead fields built in {:.2} s",
             started.elapsed().as_secs_f64()
         );
-        let n_sets = sets.sets.len();
+        let n_sets = set_ids.len();
         Ok(Self {
             potentials: vec![0.0; matrix.rows()],
             matrix,
-            set_ids: sets.sets.iter().map(|s| s.id).collect(),
+            set_ids,
+            excluded,
             scale_name,
             scale_factor,
             block_samples: usize::try_from(params.i64("block_samples")).unwrap_or(100),
@@ -140,6 +172,11 @@ impl EcgStream {
 
     pub fn sets(&self) -> usize {
         self.set_ids.len()
+    }
+
+    /// Sets left out because an electrode lies in the tissue: (set id, name, why).
+    pub fn excluded(&self) -> &[(u32, String, String)] {
+        &self.excluded
     }
 
     /// Adds one Vm frame (one sample of every lead of every set); returns a block when one

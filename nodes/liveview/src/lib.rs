@@ -27,7 +27,7 @@ use cardiotwin_msgs::{Message, NodeStatus, ParamDecl, Params};
 use cardiotwin_node_recorder::types::PARAMS_PREFIX;
 use cardiotwin_node_recorder::views::{self, EcgPlots, ViewMessage, Views};
 use cardiotwin_node_recorder::{
-    Incoming, KeepFn, Readers, TypeInfo, channel_topic, type_for_topic,
+    DRAIN_LIMIT, Incoming, KeepFn, Readers, TypeInfo, channel_topic, type_for_topic,
 };
 use cardiotwin_runtime::bus::check_name;
 use cardiotwin_runtime::{
@@ -410,7 +410,10 @@ impl LiveView {
 
     fn subscribe_params_of(&mut self, ctx: &NodeContext, node: &str) -> Result<(), NodeError> {
         let topic = format!("{PARAMS_PREFIX}{node}");
-        if check_name(&topic).is_err() || !self.param_nodes.insert(node.to_string()) {
+        if check_name(&topic).is_err()
+            || self.readers.is_stopped()
+            || !self.param_nodes.insert(node.to_string())
+        {
             return Ok(());
         }
         self.subscribe(ctx, &topic, None)
@@ -578,12 +581,15 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     };
     let result = serve(ctx, &mut live, &server, &subs_rx, &url);
     // What the readers still hand over (the run's last frames and maps) is served too.
-    let mut readers = std::mem::take(&mut live.readers);
-    readers.drain(|m| {
+    let mut readers = std::mem::replace(&mut live.readers, Readers::stopped());
+    let left = readers.drain(DRAIN_LIMIT, |m| {
         if let Err(e) = live.handle(ctx, &server, m) {
             tracing::warn!("while stopping: {e}");
         }
     });
+    if left > 0 {
+        tracing::warn!("{left} reader(s) still busy when the live view stopped");
+    }
     editing.store(true, Ordering::SeqCst);
     match editor.join() {
         Ok(Err(e)) => tracing::warn!("parameter editor stopped with an error: {e}"),

@@ -15,7 +15,7 @@ pub enum BagError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}: {op}: {source}")]
+    #[error("{path}: {op}: {}", with_causes(source))]
     Mcap {
         path: PathBuf,
         op: &'static str,
@@ -42,6 +42,19 @@ pub enum BagError {
     Param { name: String, reason: String },
     #[error(transparent)]
     Bus(#[from] BusError),
+}
+
+/// An error and what caused it: the mcap crate's I/O error says only "I/O error from
+/// writing", its cause says "File too large" or "No space left on device".
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cause = c.source();
+    }
+    s
 }
 
 impl BagError {

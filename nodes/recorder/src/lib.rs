@@ -13,8 +13,9 @@
 //! and hands payloads to the writing thread over a bounded channel, so a burst on one topic
 //! never delays another and a slow disk pushes back on the bus instead of growing memory.
 //! Chunks are written whole and flushed at 1 MiB or after a second (see [`bag`]), so a
-//! recorder killed with SIGKILL leaves a bag readable up to its last chunk; SIGTERM finishes
-//! the summary, well within the launcher's grace.
+//! recorder killed with SIGKILL leaves a bag readable up to its last chunk; SIGTERM records
+//! what the readers still hold (for at most [`DRAIN_LIMIT`]) and finishes the summary, well
+//! within the launcher's grace.
 
 pub mod bag;
 pub mod error;
@@ -30,7 +31,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use cardiotwin_msgs::vm_frame::VmFrameView;
 use cardiotwin_msgs::{Message, NodeStatus, Params};
@@ -175,9 +176,25 @@ impl Default for Readers {
 }
 
 impl Readers {
+    /// Readers that are already stopping: what takes the place of readers being drained,
+    /// so nothing subscribed meanwhile is left reading.
+    pub fn stopped() -> Self {
+        let r = Self::default();
+        r.stop.store(true, Ordering::SeqCst);
+        r
+    }
+
+    /// Whether these readers are stopping (no new subscription is worth making).
+    pub fn is_stopped(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
     /// Reads `raw` on a thread of its own; its payloads come out of [`recv`](Self::recv)
     /// tagged `sub`. `keep`, if given, drops payloads before they are copied.
     pub fn spawn(&mut self, sub: usize, raw: Box<dyn RawSubscriber>, keep: Option<KeepFn>) {
+        if self.is_stopped() {
+            return;
+        }
         self.threads.push(spawn_reader(
             sub,
             raw,
@@ -185,6 +202,11 @@ impl Readers {
             self.stop.clone(),
             keep,
         ));
+    }
+
+    /// Payloads handed over and not yet received.
+    pub fn queued(&self) -> usize {
+        self.rx.len()
     }
 
     /// The next payload, if one arrives within `timeout`.
@@ -206,9 +228,13 @@ impl Readers {
     }
 
     /// Stops the readers and hands `handle` what they still deliver until every one has
-    /// finished (received meanwhile, so a full channel cannot keep them from finishing).
-    pub fn drain(&mut self, mut handle: impl FnMut(Incoming)) {
+    /// finished (received meanwhile, so a full channel cannot keep them from finishing), or
+    /// until `limit` has passed: a node that is stopping must finish its files within the
+    /// launcher's grace even when a transport keeps a reader busy. Returns how many readers
+    /// were still running then (left behind; the process ends them).
+    pub fn drain(&mut self, limit: Duration, mut handle: impl FnMut(Incoming)) -> usize {
         self.stop.store(true, Ordering::SeqCst);
+        let deadline = Instant::now() + limit;
         loop {
             match self.rx.recv_timeout(Duration::from_millis(20)) {
                 Ok(m) => handle(m),
@@ -219,12 +245,18 @@ impl Readers {
                 }
                 Err(_) => {}
             }
+            if Instant::now() >= deadline {
+                break;
+            }
         }
-        for h in self.threads.drain(..) {
+        let (done, running): (Vec<_>, Vec<_>) =
+            self.threads.drain(..).partition(JoinHandle::is_finished);
+        for h in done {
             if let Ok(Err(e)) = h.join() {
                 tracing::warn!("reader stopped with an error: {e}");
             }
         }
+        running.len()
     }
 }
 
@@ -318,7 +350,10 @@ impl Recorder {
     }
 
     fn subscribe_params_of(&mut self, ctx: &NodeContext, node: &str) -> Result<(), NodeError> {
-        if !self.record_params || !self.param_nodes.insert(node.to_string()) {
+        if !self.record_params
+            || self.readers.is_stopped()
+            || !self.param_nodes.insert(node.to_string())
+        {
             return Ok(());
         }
         let topic = format!("{}{node}", types::PARAMS_PREFIX);
@@ -564,9 +599,22 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         );
     }
     let mut bag = bag;
-    bag.write_metadata("parameters", params_meta)
-        .map_err(bag_err)?;
-    let finished = bag.finish().map_err(bag_err)?;
+    let finished = bag
+        .write_metadata("parameters", params_meta)
+        .and_then(|()| bag.finish())
+        .map_err(bag_err);
+    // What stopped the recording (a full disk, say) is the error to report; a bag that could
+    // not be finished after it is expected and only noted: its chunks so far are on disk.
+    let (result, finished) = match (result, finished) {
+        (Err(e), Err(f)) => {
+            tracing::warn!(
+                "after the recording failed, the bag could not be finished either: {f}; `cardiotwin bag repair` completes what was written"
+            );
+            return Err(e);
+        }
+        (_, Err(f)) => return Err(f),
+        (r, Ok(finished)) => (r, finished),
+    };
     if let Some(dir) = &dir {
         let name = file
             .file_name()
@@ -647,14 +695,113 @@ fn record(
     Ok(())
 }
 
-/// Stops the readers and records what they still deliver until every one has finished.
+/// How long a stopping recorder keeps recording what its readers still deliver before it
+/// finishes the bag: well inside the launcher's default grace of 5 s.
+pub const DRAIN_LIMIT: Duration = Duration::from_secs(2);
+
+/// Stops the readers and records what they still deliver until every one has finished (or
+/// [`DRAIN_LIMIT`] has passed). No subscription is added meanwhile.
 fn drain(ctx: &NodeContext, rec: &mut Recorder) -> Result<(), NodeError> {
+    let started = Instant::now();
+    let queued = rec.readers.queued();
+    tracing::info!(
+        queued,
+        "stopping: recording what the readers still hold, then finishing the bag"
+    );
     let mut first_err = None;
-    let mut readers = std::mem::take(&mut rec.readers);
-    readers.drain(|m| {
+    let mut readers = std::mem::replace(&mut rec.readers, Readers::stopped());
+    let left = readers.drain(DRAIN_LIMIT, |m| {
         if let Err(e) = rec.handle(ctx, m) {
             first_err.get_or_insert(e);
         }
     });
+    if left > 0 {
+        tracing::warn!(
+            "{left} reader(s) still busy after {:.1} s; finishing the bag without them",
+            started.elapsed().as_secs_f64()
+        );
+    }
     first_err.map_or(Ok(()), Err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A subscriber whose transport never runs dry (a publisher that keeps sending, or a
+    /// transport that keeps reporting a payload).
+    struct Flood;
+
+    impl RawSubscriber for Flood {
+        fn recv_with(
+            &mut self,
+            _timeout: Duration,
+            on_payload: &mut dyn FnMut(&[u8]),
+        ) -> Result<bool, BusError> {
+            on_payload(&[0u8; 8]);
+            Ok(true)
+        }
+    }
+
+    /// A subscriber with two payloads left, then nothing.
+    struct Two(u8);
+
+    impl RawSubscriber for Two {
+        fn recv_with(
+            &mut self,
+            timeout: Duration,
+            on_payload: &mut dyn FnMut(&[u8]),
+        ) -> Result<bool, BusError> {
+            if self.0 < 2 {
+                self.0 += 1;
+                on_payload(&[self.0]);
+                return Ok(true);
+            }
+            std::thread::sleep(timeout);
+            Ok(false)
+        }
+    }
+
+    #[test]
+    fn drain_hands_over_what_is_left_and_ends() {
+        let mut r = Readers::default();
+        r.spawn(0, Box::new(Two(0)), None);
+        let mut got = Vec::new();
+        let left = r.drain(Duration::from_secs(30), |m| got.push(m.bytes));
+        assert_eq!(left, 0);
+        assert_eq!(got, vec![vec![1], vec![2]]);
+    }
+
+    #[test]
+    fn drain_gives_up_on_a_reader_that_never_runs_dry() {
+        let mut r = Readers::default();
+        r.spawn(0, Box::new(Flood), None);
+        r.spawn(1, Box::new(Two(0)), None);
+        let started = Instant::now();
+        let mut from_two = 0;
+        let left = r.drain(Duration::from_millis(300), |m| {
+            if m.sub == 1 {
+                from_two += 1;
+            }
+        });
+        assert_eq!(left, 1, "the flooded reader is left behind");
+        assert_eq!(
+            from_two, 2,
+            "the other reader's payloads are all handed over"
+        );
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "drain must end"
+        );
+    }
+
+    #[test]
+    fn stopped_readers_start_nothing() {
+        let mut r = Readers::stopped();
+        assert!(r.is_stopped());
+        r.spawn(0, Box::new(Flood), None);
+        let left = r.drain(Duration::from_millis(200), |_| {});
+        assert_eq!(left, 0);
+        assert!(Readers::default().queued() == 0 && !Readers::default().is_stopped());
+    }
 }

@@ -141,6 +141,103 @@ fn classify(e: &McapError) -> Stop {
     }
 }
 
+/// A field of an MCAP record, as the specification lays them out (little endian).
+#[derive(Clone, Copy)]
+enum Field {
+    Fixed(usize),
+    /// u32 length, then that many bytes (strings, schema data).
+    Bytes32,
+    /// u64 length, then that many bytes (chunk records, attachment data).
+    Bytes64,
+    /// u32 length in bytes, then entries of these fields until it is used up.
+    Entries32(&'static [Field]),
+    /// Whatever is left (message data).
+    Rest,
+}
+
+use Field::{Bytes32, Bytes64, Entries32, Fixed, Rest};
+
+/// The layout of each record the reader parses (MCAP specification, records section).
+fn layout(opcode: u8) -> Option<&'static [Field]> {
+    const STR_STR: &[Field] = &[Bytes32, Bytes32];
+    const U16_U64: &[Field] = &[Fixed(2), Fixed(8)];
+    const U64_U64: &[Field] = &[Fixed(8), Fixed(8)];
+    Some(match opcode {
+        0x01 => &[Bytes32, Bytes32],
+        0x02 => &[Fixed(20)],
+        0x03 => &[Fixed(2), Bytes32, Bytes32, Bytes32],
+        0x04 => &[Fixed(4), Bytes32, Bytes32, Entries32(STR_STR)],
+        0x05 => &[Fixed(22), Rest],
+        0x06 => &[Fixed(28), Bytes32, Bytes64],
+        0x07 => &[Fixed(2), Entries32(U64_U64)],
+        0x08 => &[Fixed(32), Entries32(U16_U64), Fixed(8), Bytes32, Fixed(16)],
+        0x09 => &[Fixed(16), Bytes32, Bytes32, Bytes64, Fixed(4)],
+        0x0A => &[Fixed(40), Bytes32, Bytes32],
+        0x0B => &[Fixed(42), Entries32(U16_U64)],
+        0x0C => &[Bytes32, Entries32(STR_STR)],
+        0x0D => &[Fixed(16), Bytes32],
+        0x0E => &[Fixed(17)],
+        0x0F => &[Fixed(4)],
+        _ => return None,
+    })
+}
+
+fn check_fields(fields: &[Field], data: &[u8], at: &mut usize) -> Result<(), String> {
+    let take = |at: &mut usize, n: u64, what: &str| -> Result<(), String> {
+        let left = (data.len() - *at) as u64;
+        if n > left {
+            return Err(format!(
+                "{what} of {n} bytes at offset {} runs past the record's end ({left} bytes left)",
+                *at
+            ));
+        }
+        *at += n as usize;
+        Ok(())
+    };
+    let read = |at: &mut usize, n: usize| -> Result<u64, String> {
+        let b = data
+            .get(*at..*at + n)
+            .ok_or_else(|| format!("a {n}-byte length at offset {} runs past the record", *at))?;
+        *at += n;
+        Ok(b.iter().rev().fold(0u64, |v, x| (v << 8) | u64::from(*x)))
+    };
+    for f in fields {
+        match *f {
+            Fixed(n) => take(at, n as u64, "a fixed field")?,
+            Bytes32 => {
+                let n = read(at, 4)?;
+                take(at, n, "a length-prefixed field")?;
+            }
+            Bytes64 => {
+                let n = read(at, 8)?;
+                take(at, n, "a length-prefixed field")?;
+            }
+            Entries32(entry) => {
+                let n = read(at, 4)?;
+                let start = *at;
+                take(at, n, "a map or array")?;
+                let region = &data[start..*at];
+                let mut i = 0;
+                while i < region.len() {
+                    check_fields(entry, region, &mut i)?;
+                }
+            }
+            Rest => *at = data.len(),
+        }
+    }
+    Ok(())
+}
+
+/// Checks every length field of an MCAP record against the record's own size, so no field
+/// can make the parser allocate more than the record holds. Unknown opcodes pass (the
+/// parser skips them).
+pub fn check_lengths(opcode: u8, data: &[u8]) -> Result<(), String> {
+    match layout(opcode) {
+        Some(fields) => check_fields(fields, data, &mut 0),
+        None => Ok(()),
+    }
+}
+
 /// Reads `path` from start to end, calling `visit` for every record of the data section.
 ///
 /// Returns the scan of what was readable. A file that simply ends early (no footer) is
@@ -207,6 +304,14 @@ pub fn scan(path: &Path, visit: &mut dyn BagVisitor) -> Result<BagScan, BagError
             }
             LinearReadEvent::Record { opcode, data } => {
                 records += 1;
+                // The mcap crate allocates whatever a length field inside a record claims
+                // before reading it: check them against the record first.
+                if let Err(why) = check_lengths(opcode, data) {
+                    stop = Some(Stop::Damaged(format!(
+                        "record {records} (opcode {opcode:#04x}) is malformed: {why}"
+                    )));
+                    break;
+                }
                 let record = match mcap::parse_record(opcode, data) {
                     Ok(r) => r,
                     Err(e) => {

@@ -189,6 +189,39 @@ fn contiguous(order: &[Lead], hit: &dyn Fn(Lead) -> bool) -> Vec<[Lead; 2]> {
         .collect()
 }
 
+/// ST per lead in the contiguity vocabulary: aVR enters as -aVR with its sign inverted.
+pub fn contiguity_st(st_by_lead: impl IntoIterator<Item = (Lead, f64)>) -> BTreeMap<Lead, f64> {
+    let mut st = BTreeMap::new();
+    for (lead, v) in st_by_lead {
+        match lead {
+            Lead::AVR => {
+                st.insert(Lead::MinusAVR, -v);
+            }
+            Lead::MinusAVR => {}
+            l => {
+                st.insert(l, v);
+            }
+        }
+    }
+    st
+}
+
+/// Contiguous pairs (precordial, then Cabrera) of leads whose ST (from [`contiguity_st`]) is
+/// at or above its cut-point; a lead with no cut-point is never elevated. The rule behind
+/// every ST-elevation diagnosis, whatever chose the cut-points.
+pub fn elevated_pairs(
+    st: &BTreeMap<Lead, f64>,
+    thresholds_mv: &BTreeMap<Lead, f64>,
+) -> Vec<[Lead; 2]> {
+    let elevated = |l: Lead| match (st.get(&l), thresholds_mv.get(&l)) {
+        (Some(v), Some(t)) => *v >= *t,
+        _ => false,
+    };
+    let mut pairs = contiguous(&Lead::PRECORDIAL, &elevated);
+    pairs.extend(contiguous(&Lead::CABRERA, &elevated));
+    pairs
+}
+
 /// Applies the rules to per-lead measurements. aVR enters the limb contiguity as -aVR with its
 /// ST sign inverted. A lead without a measured ST is neither elevated nor depressed.
 pub fn diagnose(
@@ -200,21 +233,7 @@ pub fn diagnose(
     if !(age_years.is_finite() && age_years >= 0.0) {
         return Err(ClinicalError::InvalidAge { age_years });
     }
-    // ST per lead in the contiguity vocabulary (aVR replaced by -aVR).
-    let mut st: BTreeMap<Lead, f64> = BTreeMap::new();
-    for (lead, m) in leads {
-        if let Some(v) = m.st_mv {
-            match lead {
-                Lead::AVR => {
-                    st.insert(Lead::MinusAVR, -v);
-                }
-                Lead::MinusAVR => {}
-                l => {
-                    st.insert(*l, v);
-                }
-            }
-        }
-    }
+    let st = contiguity_st(leads.iter().filter_map(|(l, m)| Some((*l, m.st_mv?))));
     let thresholds_mv: BTreeMap<Lead, f64> = st
         .keys()
         .map(|l| {
@@ -230,8 +249,7 @@ pub fn diagnose(
     };
     let depressed = |l: Lead| st.get(&l).is_some_and(|v| *v <= -config.st_depression_mv);
     let elevated_leads: Vec<Lead> = st.keys().copied().filter(|l| elevated(*l)).collect();
-    let mut contiguous_pairs = contiguous(&Lead::PRECORDIAL, &elevated);
-    contiguous_pairs.extend(contiguous(&Lead::CABRERA, &elevated));
+    let contiguous_pairs = elevated_pairs(&st, &thresholds_mv);
     let depressed_leads: Vec<Lead> = st.keys().copied().filter(|l| depressed(*l)).collect();
     let mut depression_pairs = contiguous(&Lead::PRECORDIAL, &depressed);
     depression_pairs.extend(contiguous(&Lead::CABRERA, &depressed));

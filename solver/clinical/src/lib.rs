@@ -22,8 +22,8 @@ pub use crate::delineate::{
     Thresholds, delineate_beat, delineate_ecg, last_beat_start, max_activation_time_ms,
 };
 pub use crate::diagnosis::{
-    Diagnosis, DiagnosisConfig, DiagnosisDetail, Guideline, LeadMeasures, Sex, diagnose,
-    st_elevation_threshold_mv,
+    Diagnosis, DiagnosisConfig, DiagnosisDetail, Guideline, LeadMeasures, Sex, contiguity_st,
+    diagnose, elevated_pairs, st_elevation_threshold_mv,
 };
 pub use crate::error::{ClinicalError, CsvError, WfdbError};
 pub use crate::lead::Lead;

@@ -305,6 +305,22 @@ impl fmt::Debug for LeadFieldMatrix {
     }
 }
 
+/// For each of `sets`, whether [`LeadFieldMatrix::build`] would take it: an electrode inside
+/// or touching the tissue (a heart moved onto its electrodes) is refused with its reason. Lets
+/// a caller drop such placements and keep the others. Fails only when the mesh itself is bad.
+pub fn check_sets(
+    mesh: &VoxelMesh,
+    conductivity: &Conductivity,
+    sets: &[ElectrodeSet],
+) -> Result<Vec<Result<(), EcgError>>, EcgError> {
+    let tissue = Tissue::new(mesh, conductivity)?;
+    Ok(sets
+        .iter()
+        .enumerate()
+        .map(|(i, set)| tissue.check_set(i, set))
+        .collect())
+}
+
 impl LeadFieldMatrix {
     /// Builds the lead fields of every electrode in `sets` over `mesh`, rows in parallel on the
     /// current rayon pool. Cost: `rows * cells` kernel evaluations; f64 scratch of
@@ -994,6 +1010,30 @@ mod tests {
                 centre[2] + radius_mm * b.sin(),
             ]
         }))
+    }
+
+    #[test]
+    fn check_sets_names_each_set_with_an_electrode_in_the_tissue() {
+        let mesh = irregular_mesh();
+        let c = Conductivity::NIEDERER_2011;
+        let clear = set_around([0.0, 3.0, 1.5], 12.0, 0.3);
+        let mut inside = clear;
+        inside.positions_mm[Electrode::V1.index()] = mesh.centre_mm(4);
+        let checks = check_sets(&mesh, &c, &[clear, inside, clear]).expect("mesh is fine");
+        assert_eq!(checks.len(), 3);
+        assert!(checks[0].is_ok() && checks[2].is_ok());
+        assert!(matches!(
+            checks[1],
+            Err(EcgError::ElectrodeTooClose {
+                set: 1,
+                electrode: Electrode::V1,
+                cell: 4,
+                ..
+            })
+        ));
+        // The matrix of the clear sets builds; with the bad one it is refused.
+        assert!(LeadFieldMatrix::build(&mesh, &c, vec![clear, clear], EcgScale::PAPER).is_ok());
+        assert!(LeadFieldMatrix::build(&mesh, &c, vec![clear, inside], EcgScale::PAPER).is_err());
     }
 
     #[test]

@@ -126,3 +126,25 @@ pub fn python_with_bag_readers() -> Option<Command> {
     );
     Some(Command::new("python3"))
 }
+
+/// Spawns `cmd` with stdout piped and its stderr read line by line on a thread: the lines
+/// come out of the receiver, which ends when the process closes stderr.
+pub fn spawn_logged(mut cmd: Command) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawns");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let err = child.stderr.take().expect("stderr");
+    std::thread::spawn(move || {
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    (child, rx)
+}
