@@ -124,7 +124,7 @@ wait_for = "nobody"
     );
     let mut launch = cardiotwin();
     launch.arg("launch").arg(&p).arg("--json");
-    let (mut child, rx) = common::spawn_logged(launch);
+    let (child, rx) = common::spawn_logged(launch);
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut log = Vec::new();
     let mut solver_pid = None;
@@ -135,38 +135,15 @@ wait_for = "nobody"
             "solver never got going: {log:#?}"
         );
         if let Ok(l) = rx.recv_timeout(Duration::from_millis(100)) {
-            if l.contains("node \"solver\" (task solver) started, pid ") {
-                solver_pid = l.rsplit(' ').next().and_then(|p| p.parse::<i32>().ok());
-            }
+            solver_pid = solver_pid.or(common::started_pid(&l, "solver"));
             solver_waiting |= l.starts_with("[solver]") && l.contains("waiting for");
             log.push(l);
         }
     }
-    let pid = solver_pid.expect("pid");
-    let status = Command::new("kill")
-        .args(["-KILL", &pid.to_string()])
-        .status()
-        .expect("kill runs");
-    assert!(status.success());
-    let mut out = String::new();
-    child
-        .stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut out)
-        .expect("report");
-    let code = child.wait().expect("launcher exits");
-    log.extend(rx.iter());
-    assert_eq!(code.code(), Some(1), "session must fail: {log:#?}");
-    let report: serde_json::Value = serde_json::from_str(&out).expect("JSON report");
-    assert_eq!(report["outcome"]["node"], "solver", "{report}");
-    assert!(
-        report["outcome"]["reason"]
-            .as_str()
-            .unwrap_or("")
-            .contains("signal 9 (SIGKILL)"),
-        "{report}"
-    );
+    common::sigkill(solver_pid.expect("pid"));
+    let (code, report) = common::launch_outcome(child, rx, &mut log);
+    assert_eq!(code, Some(1), "session must fail: {log:#?}");
+    common::assert_sigkilled(&report, "solver");
     let anatomy = report["nodes"]
         .as_array()
         .and_then(|n| n.iter().find(|n| n["name"] == "anatomy"))

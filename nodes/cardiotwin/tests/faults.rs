@@ -5,11 +5,12 @@
 
 mod common;
 
-use std::io::Read;
-use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{cardiotwin, repo_root, spawn_logged, stderr_of, temp_dir, write_temp};
+use common::{
+    assert_sigkilled, cardiotwin, launch_outcome, repo_root, sigkill, spawn_logged, started_pid,
+    stderr_of, temp_dir, write_temp,
+};
 
 /// The pipeline at 4 mm with Mitchell-Schaeffer cells and enough beats to be killed mid-run.
 fn launch_file(session: &str, bag: &str) -> String {
@@ -103,55 +104,31 @@ fn kill_mid_run(victim: &str) {
         .arg("launch")
         .arg(&file)
         .arg("--json");
-    let (mut child, rx) = spawn_logged(launch);
+    let (child, rx) = spawn_logged(launch);
     let deadline = Instant::now() + Duration::from_secs(90);
     let mut log = Vec::new();
     let mut pid = None;
-    let mut ecg_seen = false;
-    let started = format!("node \"{victim}\" (");
-    while !(ecg_seen && pid.is_some()) {
+    // A few blocks, not one: a publisher killed with SIGKILL takes its shared memory along,
+    // so a block the recorder had not yet taken would vanish with it.
+    let mut ecg_seen = 0;
+    while !(ecg_seen >= 3 && pid.is_some()) {
         assert!(
             Instant::now() < deadline,
             "{victim}: the run never got going: {log:#?}"
         );
-        ecg_seen |= ecg.recv(Duration::from_millis(20)).ok().flatten().is_some();
+        if ecg.recv(Duration::from_millis(20)).ok().flatten().is_some() {
+            ecg_seen += 1;
+        }
         while let Ok(l) = rx.try_recv() {
-            if l.contains(&started) && l.contains(" started, pid ") {
-                pid = l.rsplit(' ').next().and_then(|p| p.parse::<i32>().ok());
-            }
+            pid = pid.or(started_pid(&l, victim));
             log.push(l);
         }
     }
-    let pid = pid.expect("pid");
-    let status = Command::new("kill")
-        .args(["-KILL", &pid.to_string()])
-        .status()
-        .expect("kill runs");
-    assert!(status.success(), "{victim}: kill");
+    sigkill(pid.expect("pid"));
     drop(ecg);
-    let mut out = String::new();
-    child
-        .stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut out)
-        .expect("report");
-    let code = child.wait().expect("launcher exits");
-    log.extend(rx.iter());
-    assert_eq!(
-        code.code(),
-        Some(1),
-        "{victim}: the session must fail: {log:#?}"
-    );
-    let report: serde_json::Value = serde_json::from_str(&out).expect("JSON report");
-    assert_eq!(report["outcome"]["node"], victim, "{report}");
-    assert!(
-        report["outcome"]["reason"]
-            .as_str()
-            .unwrap_or("")
-            .contains("signal 9 (SIGKILL)"),
-        "{report}"
-    );
+    let (code, report) = launch_outcome(child, rx, &mut log);
+    assert_eq!(code, Some(1), "{victim}: the session must fail: {log:#?}");
+    assert_sigkilled(&report, victim);
     let nodes = report["nodes"].as_array().cloned().unwrap_or_default();
     for n in &nodes {
         assert!(

@@ -148,3 +148,54 @@ pub fn spawn_logged(mut cmd: Command) -> (std::process::Child, std::sync::mpsc::
     });
     (child, rx)
 }
+
+/// The pid in the launcher's `node "<node>" (<role> <kind>) started, pid N` line, if `line`
+/// is that line.
+pub fn started_pid(line: &str, node: &str) -> Option<i32> {
+    if !(line.contains(&format!("node \"{node}\" (")) && line.contains(" started, pid ")) {
+        return None;
+    }
+    line.rsplit(' ').next().and_then(|p| p.parse().ok())
+}
+
+/// Sends SIGKILL to `pid`.
+pub fn sigkill(pid: i32) {
+    let status = Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(status.success(), "kill -KILL {pid}");
+}
+
+/// Waits for a `launch --json` started with [`spawn_logged`] to exit: its exit code and JSON
+/// report; the rest of its log is appended to `log`.
+pub fn launch_outcome(
+    mut child: std::process::Child,
+    rx: std::sync::mpsc::Receiver<String>,
+    log: &mut Vec<String>,
+) -> (Option<i32>, serde_json::Value) {
+    use std::io::Read;
+    let mut out = String::new();
+    child
+        .stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut out)
+        .expect("report");
+    let code = child.wait().expect("launcher exits");
+    log.extend(rx.iter());
+    let report = serde_json::from_str(&out).unwrap_or_else(|e| panic!("JSON report ({e}): {out}"));
+    (code.code(), report)
+}
+
+/// The session's outcome names `node` as killed by SIGKILL.
+pub fn assert_sigkilled(report: &serde_json::Value, node: &str) {
+    assert_eq!(report["outcome"]["node"], node, "{report}");
+    assert!(
+        report["outcome"]["reason"]
+            .as_str()
+            .unwrap_or("")
+            .contains("signal 9 (SIGKILL)"),
+        "{report}"
+    );
+}
