@@ -672,11 +672,14 @@ fn transform_effects(
 const MIN_RATIO: f64 = 0.5;
 const MAX_RATIO: f64 = 2.0;
 
-fn is_ischemia(s: Scenario) -> bool {
-    matches!(
-        s,
-        Scenario::IschemiaAnteroseptal | Scenario::IschemiaInferolateral
-    )
+/// Acute ischemia, either location (the scenario's solver stage).
+pub(crate) fn is_ischemia(s: Scenario) -> bool {
+    s.stage() == "ischemia"
+}
+
+/// Chronic infarct, either location.
+pub(crate) fn is_infarct(s: Scenario) -> bool {
+    s.stage() == "infarct"
 }
 
 /// Fits, per precordial lead, the ischemic ST on what a clinician could know of an anatomy

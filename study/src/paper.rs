@@ -4,7 +4,7 @@
 use cardiotwin_node_control::Scenario;
 use serde::Serialize;
 
-use crate::analysis::{Analysis, Biomarker, Fraction};
+use crate::analysis::{Analysis, Biomarker, Fraction, is_infarct, is_ischemia};
 use crate::stats::MeanSd;
 
 /// One headline number: the paper's value and this run's.
@@ -44,20 +44,6 @@ fn sum(fs: impl Iterator<Item = Fraction>) -> Option<Fraction> {
         total.total += f.total;
     }
     (total.total > 0).then_some(total)
-}
-
-fn is_infarct(s: Scenario) -> bool {
-    matches!(
-        s,
-        Scenario::InfarctAnteroseptal | Scenario::InfarctInferolateral
-    )
-}
-
-fn is_ischemia(s: Scenario) -> bool {
-    matches!(
-        s,
-        Scenario::IschemiaAnteroseptal | Scenario::IschemiaInferolateral
-    )
 }
 
 /// Pools a biomarker of one lead over the scenarios `keep` selects, from the per-anatomy
