@@ -13,6 +13,7 @@ compile_error!(
 
 pub mod cdr;
 mod codec;
+pub mod type_hash;
 mod types;
 pub mod vm_frame;
 
@@ -90,6 +91,26 @@ pub trait Message:
             s.push_str(text);
         }
         s
+    }
+
+    /// `cardiotwin_msgs::msg::dds_::<Type>_`, the name DDS and rmw_zenoh match on.
+    fn dds_type_name() -> String {
+        format!("cardiotwin_msgs::msg::dds_::{}_", Self::TYPE_NAME)
+    }
+
+    /// This type's REP-2016 description, with the types it nests.
+    fn type_description() -> Result<type_hash::TypeDescription, type_hash::TypeHashError> {
+        type_hash::TypeDescription::from_msg(
+            &Self::schema_name(),
+            Self::MSG_DEFINITION,
+            Self::DEPENDENCIES,
+        )
+    }
+
+    /// `RIHS01_<sha256>`: the hash rmw_zenoh subscribers match on (a wrong one is silent
+    /// non-delivery).
+    fn type_hash() -> Result<String, type_hash::TypeHashError> {
+        Ok(Self::type_description()?.rihs01())
     }
 
     /// CDR bytes with the encapsulation header.

@@ -331,3 +331,69 @@ fn vm_frame_zero_copy_layout_equals_its_cdr_encoding() {
     assert_eq!(&*view.vm_mv(), &v.vm_mv[..]);
     assert_eq!(view.to_owned_frame(), v);
 }
+
+#[test]
+fn the_ros_package_lists_every_msg_file() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/ros/cardiotwin_msgs");
+    let cmake = std::fs::read_to_string(format!("{dir}/CMakeLists.txt")).expect("CMakeLists.txt");
+    let mut listed: Vec<String> = cmake
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("\"msg/"))
+        .filter_map(|l| l.strip_suffix(".msg\""))
+        .map(String::from)
+        .collect();
+    let mut files: Vec<String> = std::fs::read_dir(format!("{dir}/msg"))
+        .expect("msg dir")
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let p = e.path();
+            (p.extension()? == "msg").then(|| p.file_stem()?.to_str().map(String::from))?
+        })
+        .collect();
+    listed.sort();
+    files.sort();
+    assert_eq!(listed, files, "CMakeLists.txt and msg/ disagree");
+    let package = std::fs::read_to_string(format!("{dir}/package.xml")).expect("package.xml");
+    assert!(package.contains("<name>cardiotwin_msgs</name>"));
+    assert!(package.contains("<member_of_group>rosidl_interface_packages</member_of_group>"));
+}
+
+#[test]
+fn every_message_has_a_type_hash() {
+    fn hash<M: Message>() -> String {
+        M::type_hash().unwrap_or_else(|e| panic!("{}: {e}", M::TYPE_NAME))
+    }
+    let all = [
+        hash::<Anatomy>(),
+        hash::<ElectrodeSets>(),
+        hash::<VmFrame>(),
+        hash::<ActivationMap>(),
+        hash::<EcgBlock>(),
+        hash::<Diagnosis>(),
+        hash::<Params>(),
+        hash::<ParamChange>(),
+        hash::<ParamAck>(),
+        hash::<SweepCommand>(),
+        hash::<NodeStatus>(),
+    ];
+    let distinct: std::collections::BTreeSet<_> = all.iter().collect();
+    assert_eq!(distinct.len(), all.len(), "two types share a hash: {all:?}");
+    assert_eq!(
+        EcgBlock::dds_type_name(),
+        "cardiotwin_msgs::msg::dds_::EcgBlock_"
+    );
+    // Nested types are part of the description: Diagnosis references Header and LeadMeasurement.
+    let d = Diagnosis::type_description().expect("description");
+    let nested: Vec<_> = d
+        .referenced_type_descriptions
+        .iter()
+        .map(|t| t.type_name.as_str())
+        .collect();
+    assert_eq!(
+        nested,
+        [
+            "cardiotwin_msgs/msg/Header",
+            "cardiotwin_msgs/msg/LeadMeasurement"
+        ]
+    );
+}

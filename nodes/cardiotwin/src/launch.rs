@@ -21,6 +21,7 @@ pub const NODE_KINDS: &[&str] = &[
     "control",
     "worker",
     "liveview",
+    "ros2",
 ];
 
 #[derive(Debug, clap::Args)]
@@ -65,8 +66,8 @@ pub struct NodeArgs {
     #[command(subcommand)]
     pub introspect: Option<crate::introspect::NodeCommand>,
     /// Node kind: anatomy, electrodes, solver, ecg, diagnosis, recorder, control (runs a
-    /// sweep), worker (runs the sweep jobs it is given) or liveview (serves the session to
-    /// Foxglove on ws://127.0.0.1:8765).
+    /// sweep), worker (runs the sweep jobs it is given), liveview (serves the session to
+    /// Foxglove on ws://127.0.0.1:8765) or ros2 (mirrors it to ROS 2 over DDS and rmw_zenoh).
     #[arg(required = true)]
     pub kind: Option<String>,
     #[command(flatten)]
@@ -239,6 +240,7 @@ fn specs(kind: &str) -> Option<Vec<ParamSpec>> {
         "control" => cardiotwin_node_control::control_param_specs(),
         "worker" => cardiotwin_node_control::worker_param_specs(),
         "liveview" => cardiotwin_node_liveview::param_specs(),
+        "ros2" => cardiotwin_node_ros2::param_specs(),
         _ => return None,
     })
 }
@@ -265,6 +267,7 @@ pub fn run_node(kind: &str, opts: &NodeOptions, shutdown: ShutdownFlag) -> anyho
         "control" => cardiotwin_node_control::run_control(&mut ctx),
         "worker" => cardiotwin_node_control::run_worker(&mut ctx),
         "liveview" => cardiotwin_node_liveview::run(&mut ctx),
+        "ros2" => cardiotwin_node_ros2::run(&mut ctx),
         _ => cardiotwin_node_diagnosis::run(&mut ctx),
     };
     if let Err(e) = &result {

@@ -98,8 +98,12 @@ where
 }
 
 fn init_logs() {
+    // RustDDS logs its routine discovery chatter (and its own shutdown) at warn and error;
+    // the ros2 node reports what fails through its own errors and status.
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")
+        tracing_subscriber::EnvFilter::new(
+            "info,zenoh=warn,zenoh_transport=warn,ros2_client=warn,rustdds=off",
+        )
     });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

@@ -760,3 +760,23 @@ wait_for = "tester"
         "median activation per beat {median_ms:?}"
     );
 }
+
+/// Every launch file shipped in launch_configs/ loads: valid TOML, known node kinds.
+#[test]
+fn every_shipped_launch_file_loads() {
+    let dir = common::repo_root().join("launch_configs");
+    let mut loaded = Vec::new();
+    for e in std::fs::read_dir(&dir).expect("launch_configs") {
+        let p = e.expect("entry").path();
+        let text = std::fs::read_to_string(&p).expect("readable");
+        // Sweep and study files live beside the launch files; only launch files have [session].
+        if !text.lines().any(|l| l.trim() == "[session]") {
+            continue;
+        }
+        cardiotwin_launcher::LaunchFile::load(&p, cardiotwin::NODE_KINDS)
+            .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        loaded.push(p.file_name().map(|n| n.to_string_lossy().into_owned()));
+    }
+    assert!(loaded.contains(&Some("ros2.toml".into())), "{loaded:?}");
+    assert!(loaded.contains(&Some("demo.toml".into())), "{loaded:?}");
+}

@@ -3,6 +3,7 @@
 //! session. One table, so the recorder and the replayer can never disagree.
 
 use cardiotwin_msgs::cdr::CdrReader;
+use cardiotwin_msgs::type_hash::TypeHashError;
 use cardiotwin_msgs::{
     ActivationMap, Anatomy, Cdr, DecodeError, Diagnosis, EcgBlock, ElectrodeSets, Header, Message,
     NodeStatus, ParamAck, ParamChange, Params, Qos, SweepCommand, VmFrame,
@@ -19,6 +20,8 @@ pub struct TypeInfo {
     schema_name: fn() -> String,
     schema_id: fn() -> String,
     schema_text: fn() -> String,
+    type_hash: fn() -> Result<String, TypeHashError>,
+    dds_type_name: fn() -> String,
     restamp: fn(&[u8], &str) -> Result<Vec<u8>, DecodeError>,
 }
 
@@ -31,6 +34,8 @@ impl TypeInfo {
             schema_name: M::schema_name,
             schema_id: M::schema_id,
             schema_text: M::ros2msg_schema,
+            type_hash: M::type_hash,
+            dds_type_name: M::dds_type_name,
             restamp: restamp::<M>,
         }
     }
@@ -48,6 +53,16 @@ impl TypeInfo {
     /// The `.msg` text with its dependencies, MCAP's `ros2msg` schema encoding.
     pub fn schema_text(&self) -> String {
         (self.schema_text)()
+    }
+
+    /// `RIHS01_...`, the REP-2016 hash ROS 2 matches this type on.
+    pub fn type_hash(&self) -> Result<String, TypeHashError> {
+        (self.type_hash)()
+    }
+
+    /// `cardiotwin_msgs::msg::dds_::EcgBlock_`, the type's DDS name.
+    pub fn dds_type_name(&self) -> String {
+        (self.dds_type_name)()
     }
 
     /// The header of a payload on this type's topic, or why it is not one of its messages
@@ -144,6 +159,14 @@ mod tests {
         );
         assert!(type_for_topic("nonsense").is_none());
         assert_eq!(channel_topic("params-ecg"), "/cardiotwin/params_ecg");
+        for t in all_types() {
+            let h = t.type_hash().expect("every .msg parses");
+            assert!(
+                h.starts_with("RIHS01_") && h.len() == 7 + 64,
+                "{}: {h}",
+                t.type_name
+            );
+        }
     }
 
     #[test]

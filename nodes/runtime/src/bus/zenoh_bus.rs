@@ -93,7 +93,8 @@ impl ZenohConfig {
         }
     }
 
-    fn to_zenoh(&self) -> Result<zenoh::Config, BusError> {
+    /// The Zenoh configuration these settings make (for a session opened outside the bus).
+    pub fn to_zenoh(&self) -> Result<zenoh::Config, BusError> {
         let cfg_err =
             |what: &str, e: &dyn std::fmt::Display| BusError::ZenohConfig(format!("{what}: {e}"));
         let mut config = match &self.config_file {

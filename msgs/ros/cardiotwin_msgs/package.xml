@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>cardiotwin_msgs</name>
+  <version>0.1.0</version>
+  <description>The messages of cardiotwin, a networked cardiac digital twin: anatomy, electrode placements, Vm frames, activation maps, twelve-lead ECG blocks, diagnoses, parameters and node status.</description>
+  <maintainer email="dev@cardiotwin.invalid">cardiotwin</maintainer>
+  <license>Apache-2.0</license>
+
+  <buildtool_depend>ament_cmake</buildtool_depend>
+  <buildtool_depend>rosidl_default_generators</buildtool_depend>
+  <exec_depend>rosidl_default_runtime</exec_depend>
+
+  <member_of_group>rosidl_interface_packages</member_of_group>
+
+  <export>
+    <build_type>ament_cmake</build_type>
+  </export>
+</package>
