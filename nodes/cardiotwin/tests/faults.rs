@@ -175,3 +175,128 @@ fn each_node_kind_killed_mid_run_is_reported_and_the_bag_survives() {
         kill_mid_run(victim);
     }
 }
+
+/// `cardiotwin node list --json` of `session`, the entry of `name` if listed.
+fn listed(session: &str, name: &str) -> Option<serde_json::Value> {
+    let o = cardiotwin()
+        .args(["node", "list", "--session", session, "--json"])
+        .output()
+        .ok()?;
+    let list: serde_json::Value = serde_json::from_slice(&o.stdout).ok()?;
+    list["nodes"]
+        .as_array()?
+        .iter()
+        .find(|n| n["name"] == name)
+        .cloned()
+}
+
+/// One latched message of `topic` as JSON, read by a subscriber that joins now.
+fn echo_one(session: &str, topic: &str) -> serde_json::Value {
+    let o = cardiotwin()
+        .args([
+            "topic",
+            "echo",
+            topic,
+            "--session",
+            session,
+            "--count",
+            "1",
+            "--json",
+        ])
+        .output()
+        .expect("topic echo");
+    assert!(o.status.success(), "echo {topic}: {}", stderr_of(&o));
+    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("echo {topic}: {e}"))
+}
+
+/// A service node SIGKILLed and started again rejoins its session: the node list shows the new
+/// process, a subscriber that joins then gets the latched anatomy from it, and a parameter
+/// change reaches it through the same path as before.
+#[test]
+fn a_killed_node_restarted_rejoins_its_session() {
+    let session = format!("rejoin{}", std::process::id());
+    let anatomy = || {
+        cardiotwin()
+            .args([
+                "node",
+                "anatomy",
+                "--session",
+                &session,
+                "--transport",
+                "iceoryx2",
+            ])
+            .args(["--param", "spacing_mm=4.0"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("anatomy node")
+    };
+    let wait_running = |not_pid: Option<u64>| {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Some(n) = listed(&session, "anatomy")
+                && n["state"] == "running"
+                && n["pid"].as_u64().is_some()
+                && n["pid"].as_u64() != not_pid
+            {
+                return n;
+            }
+            assert!(Instant::now() < deadline, "anatomy never listed as running");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    };
+    let mut first = anatomy();
+    let before = wait_running(None);
+    let heart = echo_one(&session, "anatomy");
+    assert_eq!(heart["header"]["source_node"], "anatomy", "{heart}");
+
+    sigkill(i32::try_from(first.id()).expect("pid"));
+    let _ = first.wait();
+    let killed_at_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64);
+    let mut second = anatomy();
+    let after = wait_running(before["pid"].as_u64());
+    assert_eq!(
+        after["pid"].as_u64(),
+        Some(u64::from(second.id())),
+        "{after}"
+    );
+
+    let again = echo_one(&session, "anatomy");
+    assert!(
+        again["header"]["wall_time_ns"].as_i64().unwrap_or(0) > killed_at_ns,
+        "the anatomy a late joiner gets is the restarted node's: {}",
+        again["header"]
+    );
+    let o = cardiotwin()
+        .args([
+            "param",
+            "set",
+            "anatomy",
+            "age_years",
+            "62",
+            "--session",
+            &session,
+        ])
+        .output()
+        .expect("param set");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let o = cardiotwin()
+        .args([
+            "param",
+            "get",
+            "anatomy",
+            "age_years",
+            "--session",
+            &session,
+        ])
+        .output()
+        .expect("param get");
+    assert_eq!(String::from_utf8_lossy(&o.stdout).trim(), "62.0");
+    // A clean stop this time: the node removes its iceoryx2 resources itself.
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &second.id().to_string()])
+        .status();
+    assert!(second.wait().expect("exits").success());
+}

@@ -121,6 +121,8 @@ impl Transport for IceoryxTransport {
             .map_err(|e| err("create notifier", &topic.key, format!("{e:?}")))?;
         Ok(Box::new(IoxPublisher {
             key: topic.key.clone(),
+            lossless: topic.qos.lossless,
+            partial: 0,
             last_send: None,
             publisher,
             notifier,
@@ -138,6 +140,9 @@ impl Transport for IceoryxTransport {
             .listener_builder()
             .create()
             .map_err(|e| err("create listener", &topic.key, format!("{e:?}")))?;
+        subscriber
+            .update_connections()
+            .map_err(|e| err("connect subscriber", &topic.key, format!("{e:?}")))?;
         Ok(Box::new(IoxSubscriber {
             key: topic.key.clone(),
             subscriber,
@@ -170,18 +175,22 @@ fn wait_for_slow_subscriber(
 
 struct IoxPublisher {
     key: String,
+    lossless: bool,
+    /// Lossless messages that reached some subscribers but not all (see `publish_with`).
+    partial: u64,
     last_send: Option<Instant>,
     publisher: iceoryx2::port::publisher::Publisher<Svc, [u8], ()>,
     notifier: iceoryx2::port::notifier::Notifier<Svc>,
     _services: (PubSub, EventFactory),
 }
 
-impl RawPublisher for IoxPublisher {
-    fn publish_with(
+impl IoxPublisher {
+    /// Loans, fills and sends one sample; how many subscribers it reached.
+    fn send_once(
         &mut self,
         len: usize,
         fill: &mut dyn FnMut(&mut [u8]),
-    ) -> Result<(), BusError> {
+    ) -> Result<usize, BusError> {
         let mut sample = self
             .publisher
             .loan_slice_uninit(len)
@@ -196,14 +205,71 @@ impl RawPublisher for IoxPublisher {
         fill(bytes);
         // SAFETY: every byte was written by `fill`, as above.
         let sample = unsafe { sample.assume_init() };
-        sample
+        let reached = sample
             .send()
             .map_err(|e| err("send", &self.key, format!("{e:?}")))?;
         self.notifier
             .notify()
             .map_err(|e| err("notify", &self.key, format!("{e:?}")))?;
         self.last_send = Some(Instant::now());
-        Ok(())
+        Ok(reached)
+    }
+
+    fn subscribers(&self) -> usize {
+        self._services.0.dynamic_config().number_of_subscribers()
+    }
+}
+
+impl RawPublisher for IoxPublisher {
+    /// iceoryx2 0.10 waits for a full subscriber only once that subscriber has connected its
+    /// side (its first receive after the publisher appeared); before that, a full buffer drops
+    /// the sample and `send` still succeeds, reaching fewer subscribers. A burst right after a
+    /// subscriber joins would lose messages silently. On a lossless topic, a message that
+    /// reached nobody while subscribers exist is therefore sent again once they have room, as
+    /// the backpressure handler waits for a slow reader (and fails after
+    /// [`STUCK_SUBSCRIBER`]); one that reached only some of them cannot be resent without
+    /// duplicating it for the others, and is counted and logged instead.
+    fn publish_with(
+        &mut self,
+        len: usize,
+        fill: &mut dyn FnMut(&mut [u8]),
+    ) -> Result<(), BusError> {
+        let start = Instant::now();
+        let mut retries = 0u32;
+        loop {
+            let subscribers = self.subscribers();
+            let reached = self.send_once(len, fill)?;
+            if !self.lossless || subscribers == 0 || reached >= subscribers {
+                return Ok(());
+            }
+            if reached > 0 {
+                self.partial += 1;
+                if self.partial == 1 || self.partial.is_multiple_of(100) {
+                    tracing::warn!(
+                        topic = %self.key,
+                        "{} lossless message(s) reached {reached} of {subscribers} subscribers: a subscriber that joined during a burst, or one that died",
+                        self.partial
+                    );
+                }
+                return Ok(());
+            }
+            if start.elapsed() > STUCK_SUBSCRIBER {
+                return Err(err(
+                    "send",
+                    &self.key,
+                    format!(
+                        "none of {subscribers} subscribers took a message for {} s",
+                        STUCK_SUBSCRIBER.as_secs()
+                    ),
+                ));
+            }
+            retries += 1;
+            if retries < 64 {
+                std::thread::yield_now();
+            } else {
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        }
     }
 
     fn serve_late_joiners(&mut self) -> Result<(), BusError> {
@@ -220,8 +286,9 @@ impl RawPublisher for IoxPublisher {
 /// A subscriber cannot take samples of a publisher that is gone: a node that exits right
 /// after its last message (the diagnosis of the final beat) would lose it. A publisher that
 /// sent within the last [`LAST_MESSAGE_LINGER`] keeps its shared memory that long, so woken
-/// subscribers take what it sent.
-pub const LAST_MESSAGE_LINGER: Duration = Duration::from_millis(250);
+/// subscribers take what it sent. A second, not less: on two busy cores a reader thread was
+/// seen to wait more than 250 ms for the CPU and lose the last four ECG blocks of a run.
+pub const LAST_MESSAGE_LINGER: Duration = Duration::from_secs(1);
 
 impl Drop for IoxPublisher {
     fn drop(&mut self) {
