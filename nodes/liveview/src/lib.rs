@@ -32,6 +32,7 @@ use cardiotwin_node_recorder::{
 use cardiotwin_runtime::bus::check_name;
 use cardiotwin_runtime::{
     AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamClient, ParamSpec,
+    TypedValue,
 };
 use crossbeam_channel::{Receiver, Sender, unbounded};
 use foxglove::websocket::{
@@ -104,25 +105,25 @@ fn lock(d: &Declared) -> std::sync::MutexGuard<'_, BTreeMap<String, Params>> {
 /// `<node>.<param>` as a Foxglove parameter, typed by the declaration.
 pub fn to_foxglove(node: &str, d: &ParamDecl) -> Parameter {
     let name = format!("{node}.{}", d.name);
-    let v: Value = serde_json::from_str(&d.value_json).unwrap_or(Value::Null);
-    let typed = match d.type_.as_str() {
-        "f64" => v.as_f64().map(|f| Parameter::float64(&name, f)),
-        "i64" => v.as_i64().map(|i| Parameter::integer(&name, i)),
-        "bool" => v.as_bool().map(|b| Parameter::bool(&name, b)),
-        _ => v.as_str().map(|s| Parameter::string(&name, s)),
-    };
-    typed.unwrap_or_else(|| Parameter::string(&name, d.value_json.clone()))
+    match TypedValue::of(d) {
+        Some(TypedValue::F64(f)) => Parameter::float64(&name, f),
+        Some(TypedValue::I64(i)) => Parameter::integer(&name, i),
+        Some(TypedValue::Bool(b)) => Parameter::bool(&name, b),
+        Some(TypedValue::Text(s)) => Parameter::string(&name, s),
+        None => Parameter::string(&name, d.value_json.clone()),
+    }
 }
 
 /// A Foxglove parameter value as the JSON a ParamChange carries (None: arrays, maps, NaN).
 pub fn to_json(v: &ParameterValue) -> Option<Value> {
     match v {
-        ParameterValue::Integer(i) => Some(Value::from(*i)),
-        ParameterValue::Float64(f) => serde_json::Number::from_f64(*f).map(Value::Number),
-        ParameterValue::Bool(b) => Some(Value::Bool(*b)),
-        ParameterValue::String(s) => Some(Value::String(s.clone())),
-        ParameterValue::Array(_) | ParameterValue::Dict(_) => None,
+        ParameterValue::Integer(i) => TypedValue::I64(*i),
+        ParameterValue::Float64(f) => TypedValue::F64(*f),
+        ParameterValue::Bool(b) => TypedValue::Bool(*b),
+        ParameterValue::String(s) => TypedValue::Text(s.clone()),
+        ParameterValue::Array(_) | ParameterValue::Dict(_) => return None,
     }
+    .to_json()
 }
 
 /// `solver.conductivity_scale` -> (`solver`, `conductivity_scale`).

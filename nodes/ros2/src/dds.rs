@@ -11,7 +11,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use cardiotwin_msgs::{ParamDecl, Params, Qos};
-use cardiotwin_runtime::ParamClient;
+use cardiotwin_runtime::{ParamClient, TypedValue};
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
 use ros2_client::{
@@ -94,28 +94,30 @@ pub fn ros_node_name(node: &str) -> String {
 
 /// A declared parameter as a ROS 2 value (None: the declaration's JSON is not of its type).
 pub fn to_ros(d: &ParamDecl) -> Option<ParameterValue> {
-    let v: Value = serde_json::from_str(&d.value_json).ok()?;
-    match d.type_.as_str() {
-        "f64" => v.as_f64().map(ParameterValue::Double),
-        "i64" => v.as_i64().map(ParameterValue::Integer),
-        "bool" => v.as_bool().map(ParameterValue::Boolean),
-        _ => v.as_str().map(|s| ParameterValue::String(s.to_string())),
-    }
+    Some(match TypedValue::of(d)? {
+        TypedValue::F64(f) => ParameterValue::Double(f),
+        TypedValue::I64(i) => ParameterValue::Integer(i),
+        TypedValue::Bool(b) => ParameterValue::Boolean(b),
+        TypedValue::Text(s) => ParameterValue::String(s),
+    })
 }
 
 /// A ROS 2 value as the JSON a ParamChange carries, or why it cannot be one.
 pub fn to_json(v: &ParameterValue) -> Result<Value, String> {
-    match v {
-        ParameterValue::Integer(i) => Ok(Value::from(*i)),
-        ParameterValue::Double(f) => serde_json::Number::from_f64(*f)
-            .map(Value::Number)
-            .ok_or_else(|| format!("{f} is not a finite number")),
-        ParameterValue::Boolean(b) => Ok(Value::Bool(*b)),
-        ParameterValue::String(s) => Ok(Value::String(s.clone())),
-        other => Err(format!(
-            "{other:?}: cardiotwin parameters are numbers, booleans or strings"
-        )),
-    }
+    let typed = match v {
+        ParameterValue::Integer(i) => TypedValue::I64(*i),
+        ParameterValue::Double(f) => TypedValue::F64(*f),
+        ParameterValue::Boolean(b) => TypedValue::Bool(*b),
+        ParameterValue::String(s) => TypedValue::Text(s.clone()),
+        other => {
+            return Err(format!(
+                "{other:?}: cardiotwin parameters are numbers, booleans or strings"
+            ));
+        }
+    };
+    typed
+        .to_json()
+        .ok_or_else(|| format!("{v:?} is not a finite number"))
 }
 
 /// Every node's declared parameters as last published, shared with the ROS 2 callbacks.

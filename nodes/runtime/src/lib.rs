@@ -13,4 +13,4 @@ pub use node::{
     ShutdownFlag, hostname, open_transport,
 };
 pub use param_client::ParamClient;
-pub use params::{AppliesAt, ParamError, ParamKind, ParamSpec, ParamStore};
+pub use params::{AppliesAt, ParamError, ParamKind, ParamSpec, ParamStore, TypedValue};

@@ -16,6 +16,39 @@ pub enum ParamKind {
     String,
 }
 
+/// A declared parameter's value typed by its declaration: what a parameter panel or a ROS 2
+/// parameter shows, and what comes back from one as a ParamChange's JSON.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TypedValue {
+    F64(f64),
+    I64(i64),
+    Bool(bool),
+    Text(String),
+}
+
+impl TypedValue {
+    /// The declaration's value as its type says, or None when the JSON is not of that type.
+    pub fn of(d: &ParamDecl) -> Option<Self> {
+        let v: Value = serde_json::from_str(&d.value_json).ok()?;
+        match d.type_.as_str() {
+            "f64" => v.as_f64().map(Self::F64),
+            "i64" => v.as_i64().map(Self::I64),
+            "bool" => v.as_bool().map(Self::Bool),
+            _ => v.as_str().map(|s| Self::Text(s.to_string())),
+        }
+    }
+
+    /// The JSON a ParamChange carries; None for a number JSON cannot hold (NaN, infinity).
+    pub fn to_json(&self) -> Option<Value> {
+        match self {
+            Self::F64(f) => serde_json::Number::from_f64(*f).map(Value::Number),
+            Self::I64(i) => Some(Value::from(*i)),
+            Self::Bool(b) => Some(Value::Bool(*b)),
+            Self::Text(s) => Some(Value::String(s.clone())),
+        }
+    }
+}
+
 /// When a change takes effect; stated in every acknowledgement.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -405,5 +438,29 @@ mod tests {
         other.target_node = "ecg".into();
         assert!(s.apply(&other).is_none());
         assert_eq!(s.to_msg().params[1].value_json, "4");
+    }
+
+    #[test]
+    fn declarations_are_typed_by_their_type() {
+        let d = |t: &str, v: &str| ParamDecl {
+            type_: t.into(),
+            value_json: v.into(),
+            ..ParamDecl::default()
+        };
+        assert_eq!(TypedValue::of(&d("f64", "2.5")), Some(TypedValue::F64(2.5)));
+        assert_eq!(TypedValue::of(&d("f64", "2")), Some(TypedValue::F64(2.0)));
+        assert_eq!(TypedValue::of(&d("i64", "3")), Some(TypedValue::I64(3)));
+        assert_eq!(TypedValue::of(&d("i64", "3.5")), None);
+        assert_eq!(
+            TypedValue::of(&d("bool", "true")),
+            Some(TypedValue::Bool(true))
+        );
+        assert_eq!(
+            TypedValue::of(&d("string", "\"male\"")),
+            Some(TypedValue::Text("male".into()))
+        );
+        assert_eq!(TypedValue::of(&d("string", "not json")), None);
+        assert_eq!(TypedValue::F64(f64::NAN).to_json(), None);
+        assert_eq!(TypedValue::I64(4).to_json(), Some(Value::from(4)));
     }
 }
