@@ -274,6 +274,20 @@ role = "task"
         .output()
         .expect("param get");
     let age_on_bus = String::from_utf8_lossy(&o.stdout).trim().to_string();
+    // A change made on the cardiotwin side shows on the ROS 2 side.
+    let cli_set = cardiotwin()
+        .args(["param", "set", "anatomy", "age_years", "63"])
+        .args(bus)
+        .output()
+        .expect("param set");
+    let mut reader = peer(&python, "rclpy_peer.py");
+    reader
+        .args(["--get", "anatomy", "age_years", "30"])
+        .env("ROS_DOMAIN_ID", &domain_env);
+    let read_back = or_session_log(
+        Peer::spawn(reader, "rclpy reader").json(Duration::from_secs(60)),
+        &mut launcher,
+    );
 
     let mut cyclone = peer(&python, "cyclone_peer.py");
     cyclone
@@ -348,6 +362,11 @@ role = "task"
         age_on_bus, "61.0",
         "the anatomy node holds the value ROS 2 set"
     );
+    assert!(cli_set.status.success(), "{}", stderr_of(&cli_set));
+    assert_eq!(
+        read_back["value"], 63.0,
+        "ROS 2 sees the change made with cardiotwin param set: {read_back}"
+    );
 
     // Cyclone DDS decoded the blocks by their ROS 2 type, in order, up to the final one.
     assert_eq!(dds["ecg_final"], true, "{dds}");
@@ -382,8 +401,10 @@ role = "task"
         dds["diagnosis_first"]["leads"].as_array().map(Vec::len),
         Some(12)
     );
-    // The age set from ROS 2 reached the diagnosis through the anatomy.
-    assert_eq!(dds["diagnosis_first"]["age_years"], 61.0, "{dds}");
+    // The diagnoses use a set age (61 from ROS 2, or 63 from the command line), not the
+    // anatomy's default of 55: which one depends on when the pipeline read the anatomy.
+    let age = dds["diagnosis_first"]["age_years"].as_f64();
+    assert!(age == Some(61.0) || age == Some(63.0), "{dds}");
     assert_eq!(
         dds["electrode_sets"].as_u64(),
         Some(sets as u64),

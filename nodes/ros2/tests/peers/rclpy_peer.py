@@ -4,6 +4,7 @@ set through rcl_interfaces/srv/SetParameters the way `ros2 param set` does it: o
 node accepts, one it refuses.
 
 usage: rclpy_peer.py NODES NODE PARAM GOOD BAD TIMEOUT_S
+       rclpy_peer.py --get NODE PARAM TIMEOUT_S    (only reads the parameter back)
 NODES: comma-separated cardiotwin nodes to wait for in the graph. Prints one JSON line. Run with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID set.
 """
 import json
@@ -64,6 +65,22 @@ def main(wanted, target, param, good, bad, timeout_s):
     rclpy.shutdown()
 
 
+def get_only(target, param, timeout_s):
+    rclpy.init()
+    node = rclpy.create_node("cardiotwin_test_reader")
+    getter = node.create_client(GetParameters, f"/cardiotwin/{target}/get_parameters")
+    out = {"service_ready": getter.wait_for_service(timeout_sec=timeout_s)}
+    if out["service_ready"]:
+        res = call(node, getter, GetParameters.Request(names=[param]), 10)
+        out["value"] = res.values[0].double_value if res and res.values else None
+    print(json.dumps(out), flush=True)
+    node.destroy_node()
+    rclpy.shutdown()
+
+
 if __name__ == "__main__":
     a = sys.argv
-    main(a[1], a[2], a[3], float(a[4]), float(a[5]), float(a[6]))
+    if a[1] == "--get":
+        get_only(a[2], a[3], float(a[4]))
+    else:
+        main(a[1], a[2], a[3], float(a[4]), float(a[5]), float(a[6]))
