@@ -52,14 +52,19 @@ pub fn param_specs() -> Vec<ParamSpec> {
         ),
         ParamSpec::f64(
             "age_years",
-            55.0,
+            SUBJECTS_OWN_AGE,
             "years",
-            (Some(0.0), Some(120.0)),
+            (Some(SUBJECTS_OWN_AGE), Some(120.0)),
             AppliesAt::NextStep,
-            "age, for the diagnosis thresholds",
+            "age, for the diagnosis thresholds; -1: the subject's own (parametric and cohort hearts carry one, 55 for a source without)",
         ),
     ]
 }
+
+/// `age_years` when the subject's own age is to be used.
+pub const SUBJECTS_OWN_AGE: f64 = -1.0;
+/// The age given to a heart whose source has none (a DTI004 scan, a surface).
+pub const AGE_WHEN_UNKNOWN_YEARS: f64 = 55.0;
 
 /// Builds the heart the parameters name.
 pub fn build_heart(params: &ParamStore) -> Result<Heart, NodeError> {
@@ -92,8 +97,11 @@ pub fn build_heart(params: &ParamStore) -> Result<Heart, NodeError> {
             ));
         }
     };
-    if heart.age_years.is_none() {
-        heart.age_years = Some(params.f64("age_years"));
+    let age = params.f64("age_years");
+    if age >= 0.0 {
+        heart.age_years = Some(age);
+    } else if heart.age_years.is_none() {
+        heart.age_years = Some(AGE_WHEN_UNKNOWN_YEARS);
     }
     let location = match params.string("zone").as_str() {
         "none" => None,
@@ -256,6 +264,26 @@ impl LenHint for Anatomy {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn age_years_overrides_the_subjects_own_age_when_set() {
+        let store = |v: serde_json::Value| {
+            ParamStore::new("anatomy", param_specs())
+                .with_values(v.as_object().expect("object"))
+                .expect("valid")
+        };
+        let own = ParametricSpec::default_for(Sex::Female, 5.0)
+            .build()
+            .expect("heart")
+            .age_years;
+        let default = build_heart(&store(serde_json::json!({"spacing_mm": 5.0}))).expect("heart");
+        assert_eq!(default.age_years, own, "the subject's own age by default");
+        let set = build_heart(&store(
+            serde_json::json!({"spacing_mm": 5.0, "age_years": 47.0}),
+        ))
+        .expect("heart");
+        assert_eq!(set.age_years, Some(47.0));
+    }
 
     #[test]
     fn cohort_subjects_are_named_and_bad_ones_refused() {

@@ -250,14 +250,14 @@ role = "task"
     let domain_env = domain.to_string();
     let timeout_s = "120";
 
-    // rclpy: the graph, then anatomy.age_years set to 61 (accepted) and 500 (above its range).
+    // rclpy: the graph, then anatomy.age_years set to 47 (accepted) and 500 (above its range).
     let mut rclpy = peer(&python, "rclpy_peer.py");
     rclpy
         .args([
             "anatomy,electrodes,ros2",
             "anatomy",
             "age_years",
-            "61",
+            "47",
             "500",
             "90",
         ])
@@ -276,7 +276,7 @@ role = "task"
     let age_on_bus = String::from_utf8_lossy(&o.stdout).trim().to_string();
     // A change made on the cardiotwin side shows on the ROS 2 side.
     let cli_set = cardiotwin()
-        .args(["param", "set", "anatomy", "age_years", "63"])
+        .args(["param", "set", "anatomy", "age_years", "52"])
         .args(bus)
         .output()
         .expect("param set");
@@ -288,6 +288,13 @@ role = "task"
         Peer::spawn(reader, "rclpy reader").json(Duration::from_secs(60)),
         &mut launcher,
     );
+    // The anatomy node rebuilt the heart with it: a subscriber joining now gets age 52.
+    let heart = cardiotwin()
+        .args(["topic", "echo", "anatomy", "--count", "1", "--json"])
+        .args(bus)
+        .output()
+        .expect("topic echo");
+    let heart: Value = serde_json::from_slice(&heart.stdout).unwrap_or_default();
 
     let mut cyclone = peer(&python, "cyclone_peer.py");
     cyclone
@@ -356,17 +363,18 @@ role = "task"
             .is_some_and(|r| r.contains("above the maximum 120")),
         "{graph}"
     );
-    assert_eq!(graph["value_after"], 61.0, "{graph}");
+    assert_eq!(graph["value_after"], 47.0, "{graph}");
     assert!(o.status.success(), "param get: {}", stderr_of(&o));
     assert_eq!(
-        age_on_bus, "61.0",
+        age_on_bus, "47.0",
         "the anatomy node holds the value ROS 2 set"
     );
     assert!(cli_set.status.success(), "{}", stderr_of(&cli_set));
     assert_eq!(
-        read_back["value"], 63.0,
+        read_back["value"], 52.0,
         "ROS 2 sees the change made with cardiotwin param set: {read_back}"
     );
+    assert_eq!(heart["age_years"], 52.0, "{}", heart["header"]);
 
     // Cyclone DDS decoded the blocks by their ROS 2 type, in order, up to the final one.
     assert_eq!(dds["ecg_final"], true, "{dds}");
@@ -401,10 +409,6 @@ role = "task"
         dds["diagnosis_first"]["leads"].as_array().map(Vec::len),
         Some(12)
     );
-    // The diagnoses use a set age (61 from ROS 2, or 63 from the command line), not the
-    // anatomy's default of 55: which one depends on when the pipeline read the anatomy.
-    let age = dds["diagnosis_first"]["age_years"].as_f64();
-    assert!(age == Some(61.0) || age == Some(63.0), "{dds}");
     assert_eq!(
         dds["electrode_sets"].as_u64(),
         Some(sets as u64),
