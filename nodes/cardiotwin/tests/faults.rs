@@ -124,6 +124,15 @@ fn kill_mid_run(victim: &str) {
             log.push(l);
         }
     }
+    if victim == "recorder" {
+        // The recorder writes a chunk at 1 MiB or after a second: kill it once one is on
+        // disk, or there is nothing a repair could recover (the header alone is not a chunk).
+        let header_only = std::fs::metadata(&bag).map_or(0, |m| m.len());
+        while std::fs::metadata(&bag).map_or(0, |m| m.len()) <= header_only {
+            assert!(Instant::now() < deadline, "recorder: no chunk ever written");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
     sigkill(pid.expect("pid"));
     drop(ecg);
     let (code, report) = launch_outcome(child, rx, &mut log);
