@@ -286,6 +286,13 @@ impl DiffusionOperator {
         self.diag.is_empty()
     }
 
+    /// The matrix in compressed sparse rows: row starts (`len() + 1`), column of each entry,
+    /// entries of `A` (1/ms), diagonal included. Rows sum to zero (constants are in the kernel),
+    /// which lets a GPU form `-A v` from differences `v_j - v_i` without f32 cancellation.
+    pub fn csr(&self) -> (&[u32], &[u32], &[f64]) {
+        (&self.row_start, &self.cols, &self.vals)
+    }
+
     /// Non-zeros of the matrix (memory figure of the operator).
     pub fn nnz(&self) -> usize {
         self.vals.len()

@@ -40,4 +40,9 @@ pub enum SolverError {
     StateLength { got: usize, expected: usize },
     #[error("the cell did not produce an action potential on the last beat")]
     NoActionPotential,
+    #[error("unknown backend `{0}` (expected cpu or gpu)")]
+    UnknownBackend(String),
+    /// A device backend could not start or run (no adapter, a limit, a lost device).
+    #[error("GPU backend: {0}")]
+    Device(String),
 }

@@ -11,6 +11,7 @@
 // closer to the published formulas than zipped iterators.
 #![allow(clippy::needless_range_loop)]
 
+pub mod backend;
 pub mod calibration;
 pub mod conductivity;
 pub mod diffusion;
@@ -22,6 +23,7 @@ pub mod niederer;
 pub mod single_cell;
 pub mod stimulus;
 
+pub use backend::{BackendKind, TissueSolver};
 pub use conductivity::Conductivity;
 pub use diffusion::{DiffusionOperator, DiffusionScheme};
 pub use error::SolverError;

@@ -34,6 +34,15 @@ impl CellModelKind {
             Self::ToRORd => "torord",
         }
     }
+
+    /// The model's largest stable dt ([`CellModel::max_dt_ms`]).
+    pub fn max_dt_ms(self) -> f64 {
+        match self {
+            Self::MitchellSchaeffer => MitchellSchaeffer::default().max_dt_ms(),
+            Self::TenTusscher2006 => TenTusscher2006.max_dt_ms(),
+            Self::ToRORd => ToRORd.max_dt_ms(),
+        }
+    }
 }
 
 /// Steps between two flushes of tiny cell-state values (see [`STATE_FLOOR`]).
@@ -120,16 +129,7 @@ struct Tissue<M: CellModel> {
 
 impl<M: CellModel> Tissue<M> {
     fn new(model: M, mesh: &VoxelMesh, stage: TissueStage, dt_ms: f64, v: &mut [f64]) -> Self {
-        let mut keys: Vec<(CellType, Scenario)> = Vec::new();
-        let mut param_index = Vec::with_capacity(mesh.len());
-        for c in 0..mesh.len() {
-            let key = (mesh.cell_type[c], stage.scenario(mesh.zone[c]));
-            let idx = keys.iter().position(|k| *k == key).unwrap_or_else(|| {
-                keys.push(key);
-                keys.len() - 1
-            });
-            param_index.push(idx as u8);
-        }
+        let (keys, param_index) = classify_cells(mesh, stage);
         let params: Vec<M::Params> = keys.iter().map(|&(t, s)| model.params(t, s)).collect();
         let mut states = SoaStates::new(mesh.len(), M::N_STATES);
         let mut y = [0.0; MAX_STATES];
@@ -222,6 +222,68 @@ macro_rules! with_tissue {
     };
 }
 
+/// What every backend refuses before building anything: an invalid mesh, a dt that is not
+/// finite and positive or exceeds the cell model's stable step, a threshold that is not
+/// finite, a stimulus that is not finite or names a cell outside the mesh.
+pub fn check_setup(
+    mesh: &VoxelMesh,
+    model: CellModelKind,
+    config: &MonodomainConfig,
+    stimuli: &[Stimulus],
+) -> Result<(), SolverError> {
+    mesh.validate()?;
+    if !(config.dt_ms.is_finite() && config.dt_ms > 0.0) {
+        return Err(SolverError::Parameter {
+            name: "dt_ms",
+            value: config.dt_ms,
+            expected: "finite and > 0",
+        });
+    }
+    if config.dt_ms > model.max_dt_ms() {
+        return Err(SolverError::Parameter {
+            name: "dt_ms",
+            value: config.dt_ms,
+            expected: "at most the cell model's stable step (see CellModel::max_dt_ms)",
+        });
+    }
+    if !config.activation_threshold_mv.is_finite() {
+        return Err(SolverError::Parameter {
+            name: "activation_threshold_mv",
+            value: config.activation_threshold_mv,
+            expected: "finite",
+        });
+    }
+    for (i, s) in stimuli.iter().enumerate() {
+        s.validate(i, mesh.len())?;
+    }
+    Ok(())
+}
+
+/// The distinct (cell type, scenario) classes of a tissue in order of first appearance, and
+/// each cell's index into them: one parameter set per class.
+pub fn classify_cells(
+    mesh: &VoxelMesh,
+    stage: TissueStage,
+) -> (Vec<(CellType, Scenario)>, Vec<u8>) {
+    let mut keys: Vec<(CellType, Scenario)> = Vec::new();
+    let mut param_index = Vec::with_capacity(mesh.len());
+    for c in 0..mesh.len() {
+        let key = (mesh.cell_type[c], stage.scenario(mesh.zone[c]));
+        let idx = keys.iter().position(|k| *k == key).unwrap_or_else(|| {
+            keys.push(key);
+            keys.len() - 1
+        });
+        param_index.push(idx as u8);
+    }
+    (keys, param_index)
+}
+
+/// Equal forward-Euler substeps of a step of `dt_ms`, each below 90% of the operator's
+/// stability limit.
+pub fn explicit_substeps(dt_ms: f64, op: &DiffusionOperator) -> u64 {
+    (dt_ms / (0.9 * op.max_stable_dt_ms())).ceil().max(1.0) as u64
+}
+
 /// Explicit substeps per step for the scheme and operator (0: implicit).
 fn substeps_for(config: &MonodomainConfig, op: &DiffusionOperator) -> Result<u32, SolverError> {
     Ok(match config.diffusion {
@@ -231,10 +293,8 @@ fn substeps_for(config: &MonodomainConfig, op: &DiffusionOperator) -> Result<u32
         }
         DiffusionScheme::Implicit => 0,
         DiffusionScheme::Auto => {
-            let k = (config.dt_ms / (0.9 * op.max_stable_dt_ms()))
-                .ceil()
-                .max(1.0);
-            if k <= f64::from(MAX_EXPLICIT_SUBSTEPS) {
+            let k = explicit_substeps(config.dt_ms, op);
+            if k <= u64::from(MAX_EXPLICIT_SUBSTEPS) {
                 k as u32
             } else {
                 0
@@ -272,25 +332,8 @@ impl Simulation {
         config: MonodomainConfig,
         stimuli: Vec<Stimulus>,
     ) -> Result<Self, SolverError> {
-        mesh.validate()?;
+        check_setup(mesh, model, &config, &stimuli)?;
         let n = mesh.len();
-        if !(config.dt_ms.is_finite() && config.dt_ms > 0.0) {
-            return Err(SolverError::Parameter {
-                name: "dt_ms",
-                value: config.dt_ms,
-                expected: "finite and > 0",
-            });
-        }
-        if !config.activation_threshold_mv.is_finite() {
-            return Err(SolverError::Parameter {
-                name: "activation_threshold_mv",
-                value: config.activation_threshold_mv,
-                expected: "finite",
-            });
-        }
-        for (i, s) in stimuli.iter().enumerate() {
-            s.validate(i, n)?;
-        }
         let pool = if config.threads > 0 {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(config.threads)
@@ -340,14 +383,6 @@ impl Simulation {
             Some(p) => p.install(build)?,
             None => build()?,
         };
-        let max_ode_dt = with_tissue!(&tissue, t => t.model.max_dt_ms());
-        if config.dt_ms > max_ode_dt {
-            return Err(SolverError::Parameter {
-                name: "dt_ms",
-                value: config.dt_ms,
-                expected: "at most the cell model's stable step (see CellModel::max_dt_ms)",
-            });
-        }
         let substeps = substeps_for(&config, &op)?;
         let track = v
             .iter()
@@ -433,6 +468,14 @@ impl Simulation {
 
     pub fn model(&self) -> CellModelKind {
         self.kind
+    }
+
+    /// Worker threads the time loop uses.
+    pub fn threads(&self) -> usize {
+        match &self.pool {
+            Some(p) => p.current_num_threads(),
+            None => rayon::current_num_threads(),
+        }
     }
 
     pub fn config(&self) -> &MonodomainConfig {

@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use crate::backend::TissueSolver;
 use crate::conductivity::Conductivity;
 use crate::diffusion::DiffusionScheme;
 use crate::error::SolverError;
@@ -43,6 +44,8 @@ pub struct NiedererReport {
     pub wall_s: f64,
     /// Cells times steps over wall time (whole run: ODE, diffusion, bookkeeping).
     pub cell_steps_per_s: f64,
+    /// What ran it (`cpu: 2 threads`, `gpu: <adapter>`).
+    pub device: String,
 }
 
 /// A box of `size_mm` voxels of `dx_mm` with cell centres at `(i + 1/2) dx`, so the box
@@ -65,13 +68,13 @@ pub fn slab_mesh(dx_mm: f64, size_mm: [f64; 3]) -> Result<VoxelMesh, SolverError
     Ok(mesh)
 }
 
-/// The benchmark set up and ready to run (tests use it for other measurements).
-pub fn niederer_simulation(
+/// The benchmark's mesh, configuration and stimulus, for any backend.
+pub fn niederer_setup(
     dx_mm: f64,
     dt_ms: f64,
     threads: usize,
     scheme: DiffusionScheme,
-) -> Result<Simulation, SolverError> {
+) -> Result<(VoxelMesh, MonodomainConfig, Vec<Stimulus>), SolverError> {
     let mut mesh = slab_mesh(dx_mm, SLAB_MM)?;
     mesh.cell_type.fill(CellType::Epi);
     let config = MonodomainConfig {
@@ -92,15 +95,29 @@ pub fn niederer_simulation(
         period_ms: 0.0,
         beats: 1,
     };
-    Simulation::new(&mesh, CellModelKind::TenTusscher2006, config, vec![stim])
+    Ok((mesh, config, vec![stim]))
+}
+
+/// The benchmark's cell model.
+pub const NIEDERER_MODEL: CellModelKind = CellModelKind::TenTusscher2006;
+
+/// The benchmark set up on the CPU and ready to run (tests use it for other measurements).
+pub fn niederer_simulation(
+    dx_mm: f64,
+    dt_ms: f64,
+    threads: usize,
+    scheme: DiffusionScheme,
+) -> Result<Simulation, SolverError> {
+    let (mesh, config, stimuli) = niederer_setup(dx_mm, dt_ms, threads, scheme)?;
+    Simulation::new(&mesh, NIEDERER_MODEL, config, stimuli)
 }
 
 /// Runs until every cell has activated (at most `max_ms`); returns false on timeout.
-pub fn run_until_activated(sim: &mut Simulation, max_ms: f64) -> Result<bool, SolverError> {
+pub fn run_until_activated(sim: &mut dyn TissueSolver, max_ms: f64) -> Result<bool, SolverError> {
     while sim.time_ms() < max_ms {
         let next = sim.time_ms() + 1.0;
         sim.advance_to(next)?;
-        if sim.activation_times_ms().iter().all(|t| t.is_finite()) {
+        if sim.activation_times_ms()?.iter().all(|t| t.is_finite()) {
             return Ok(true);
         }
     }
@@ -133,18 +150,27 @@ pub fn interpolate_box(mesh: &VoxelMesh, field: &[f32], p_mm: [f64; 3]) -> f64 {
     acc
 }
 
-/// Runs the benchmark at one resolution with `threads` worker threads (0: rayon's default).
+/// Runs the benchmark at one resolution on the CPU with `threads` worker threads (0: rayon's
+/// default).
 pub fn run_niederer(dx_mm: f64, dt_ms: f64, threads: usize) -> Result<NiedererReport, SolverError> {
     let mut sim = niederer_simulation(dx_mm, dt_ms, threads, DiffusionScheme::Auto)?;
     let mesh = slab_mesh(dx_mm, SLAB_MM)?;
+    run_niederer_on(&mut sim, &mesh)
+}
+
+/// Runs the benchmark set up by [`niederer_setup`] on `mesh`, on whatever backend `sim` is.
+pub fn run_niederer_on(
+    sim: &mut dyn TissueSolver,
+    mesh: &VoxelMesh,
+) -> Result<NiedererReport, SolverError> {
     let start = Instant::now();
     // The slowest published codes at 0.5 mm activate P8 by ~150 ms.
-    run_until_activated(&mut sim, 500.0)?;
+    run_until_activated(sim, 500.0)?;
     let wall_s = start.elapsed().as_secs_f64();
-    let act = sim.activation_times_ms();
+    let act = sim.activation_times_ms()?;
     let points = POINTS_MM
         .iter()
-        .map(|(name, p)| ((*name).to_owned(), interpolate_box(&mesh, act, *p)))
+        .map(|(name, p)| ((*name).to_owned(), interpolate_box(mesh, act, *p)))
         .collect();
     let steps = sim.steps();
     Ok(NiedererReport {
@@ -153,6 +179,7 @@ pub fn run_niederer(dx_mm: f64, dt_ms: f64, threads: usize) -> Result<NiedererRe
         steps,
         wall_s,
         cell_steps_per_s: sim.len() as f64 * steps as f64 / wall_s.max(1e-12),
+        device: sim.device(),
     })
 }
 

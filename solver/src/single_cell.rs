@@ -391,36 +391,10 @@ impl PrepaceCache {
     }
 }
 
-impl crate::monodomain::Simulation {
-    /// Sets every (cell type, scenario) class of the tissue to its pre-paced steady state from
-    /// `cache`, pacing missing entries (`beats` at `bcl_ms`, single-cell step `dt_ms`, IKs
-    /// unscaled). Returns the number of cells set. Call before the first step.
-    pub fn start_from_steady_state(
-        &mut self,
-        cache: &mut PrepaceCache,
-        bcl_ms: f64,
-        beats: u32,
-        dt_ms: f64,
-    ) -> Result<usize, SolverError> {
-        let mut total = 0;
-        for (cell_type, scenario) in self.cell_classes() {
-            let spec = CellSpec {
-                model: self.model(),
-                cell_type,
-            };
-            let state = cache
-                .get_or_pace(spec, scenario, bcl_ms, beats, dt_ms)?
-                .state
-                .clone();
-            total += self.set_cell_state(cell_type, scenario, &state)?;
-        }
-        Ok(total)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backend::TissueSolver;
 
     #[test]
     fn specs_parse_and_print() {

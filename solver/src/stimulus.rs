@@ -44,7 +44,9 @@ impl Stimulus {
             .collect()
     }
 
-    pub(crate) fn validate(&self, index: usize, cells: usize) -> Result<(), SolverError> {
+    /// Refuses a stimulus that is not finite or names a cell outside `0..cells`; `index` is
+    /// its place in the simulation's list, for the message.
+    pub fn validate(&self, index: usize, cells: usize) -> Result<(), SolverError> {
         let bad = |name, value, expected| {
             Err(SolverError::Parameter {
                 name,

@@ -13,29 +13,16 @@ pub enum BenchCommand {
     /// messages over iceoryx2 and Zenoh (loopback TCP), against this machine's memcpy.
     Bus(crate::bench_bus::BusBenchArgs),
     /// The Niederer et al. 2011 N-version benchmark: activation times at P1..P9.
-    Niederer(NiedererArgs),
+    Niederer(crate::bench_solver::NiedererArgs),
+    /// A whole heart (ToR-ORd at 0.5 mm by default) on the CPU or the GPU: cell-steps per
+    /// second, state traffic against the device's bandwidth, wall time for three beats.
+    Ventricle(crate::bench_solver::VentricleArgs),
     /// Lead-field matrix build time and the per-sample ECG product (W * Vm) against the
     /// memory-bandwidth bound.
     Leadfield(LeadfieldArgs),
     /// Hidden: the subscriber side of `bench bus`.
     #[command(hide = true)]
     BusPeer(crate::bench_bus::BusPeerArgs),
-}
-
-#[derive(Debug, clap::Args)]
-pub struct NiedererArgs {
-    /// Voxel spacing, mm (the benchmark uses 0.5, 0.2 and 0.1).
-    #[arg(long, default_value_t = 0.5)]
-    pub dx: f64,
-    /// Time step, ms (0.05, 0.01, 0.005).
-    #[arg(long, default_value_t = 0.05)]
-    pub dt: f64,
-    /// Worker threads (0: all cores).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
-    /// Print JSON.
-    #[arg(long)]
-    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -115,22 +102,8 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<i32> {
             }
             Ok(0)
         }
-        BenchCommand::Niederer(a) => {
-            let r = cardiotwin_solver::run_niederer(a.dx, a.dt, a.threads)
-                .context("Niederer benchmark")?;
-            if a.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                println!(
-                    "Niederer 2011 slab, dx {} mm, dt {} ms: {} cells, {} steps, {:.2} s, {:.3e} cell-steps/s",
-                    a.dx, a.dt, r.cells, r.steps, r.wall_s, r.cell_steps_per_s
-                );
-                for (p, t) in &r.points {
-                    println!("  {p}: {t:.2} ms");
-                }
-            }
-            Ok(0)
-        }
+        BenchCommand::Niederer(a) => crate::bench_solver::niederer(&a),
+        BenchCommand::Ventricle(a) => crate::bench_solver::ventricle(&a),
     }
 }
 

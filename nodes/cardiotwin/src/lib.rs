@@ -3,6 +3,7 @@
 
 mod bag;
 mod bench_bus;
+mod bench_solver;
 mod blindspot;
 mod commands;
 mod ecg_bag;

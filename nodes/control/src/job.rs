@@ -190,6 +190,10 @@ pub fn run_job(
         job: job.id.clone(),
         message: e.to_string(),
     };
+    let sim_fail = |e: cardiotwin_solver::SolverError| SweepError::Job {
+        job: job.id.clone(),
+        message: e.to_string(),
+    };
     progress(0.0, "building the anatomy");
     let heart = cardiotwin_node_anatomy::build_heart(&job.store("anatomy")?).map_err(fail)?;
     let anatomy = cardiotwin_node_anatomy::anatomy_msg(&heart);
@@ -219,11 +223,8 @@ pub fn run_job(
             return Err(SweepError::Cancelled);
         }
         let t = k as f64 * run.interval_ms;
-        run.sim.advance_to(t).map_err(|e| SweepError::Job {
-            job: job.id.clone(),
-            message: e.to_string(),
-        })?;
-        run.sim.write_vm_mv(&mut vm);
+        run.sim.advance_to(t).map_err(sim_fail)?;
+        run.sim.write_vm_mv(&mut vm).map_err(sim_fail)?;
         watch.frame(t, run.beat_at(t), k == frames, &vm);
         if let Some(block) = stream.push(t, &vm, k == frames).map_err(fail)? {
             sample_rate_hz = block.sample_rate_hz;
@@ -244,8 +245,12 @@ pub fn run_job(
             ..Header::default()
         },
         beat: run.beat_at(run.total_ms),
-        activation_ms: run.sim.activation_times_ms().to_vec(),
-        repolarisation_ms: run.sim.repolarisation_times_ms().to_vec(),
+        activation_ms: run.sim.activation_times_ms().map_err(sim_fail)?.to_vec(),
+        repolarisation_ms: run
+            .sim
+            .repolarisation_times_ms()
+            .map_err(sim_fail)?
+            .to_vec(),
     };
     watch.activation(&activation);
     let max_activation = cardiotwin_node_diagnosis::max_activation_ms(&activation);

@@ -11,8 +11,9 @@ use cardiotwin_runtime::{
 use cardiotwin_solver::calibration::calibrate_cv;
 use cardiotwin_solver::conductivity::Conductivity;
 use cardiotwin_solver::mesh::{CellType, VoxelMesh};
-use cardiotwin_solver::monodomain::{CellModelKind, MonodomainConfig, Simulation, TissueStage};
+use cardiotwin_solver::monodomain::{CellModelKind, MonodomainConfig, TissueStage};
 use cardiotwin_solver::stimulus::Stimulus;
+use cardiotwin_solver::{BackendKind, SolverError, TissueSolver};
 
 pub mod prepace;
 
@@ -73,6 +74,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "ecg",
             AppliesAt::Restart,
             "comma-separated nodes that must be running before the first frame",
+        ),
+        ParamSpec::string(
+            "backend",
+            "cpu",
+            AppliesAt::Restart,
+            "cpu (the f64 reference) or gpu (Vulkan through wgpu: the best adapter there is, a clear error when there is none)",
         ),
         ParamSpec::i64(
             "threads",
@@ -219,7 +226,7 @@ fn scaled(c: Conductivity, k: f64) -> Conductivity {
 /// A simulation set up from an anatomy and the solver parameters, ready to run.
 #[derive(Debug)]
 pub struct SolverRun {
-    pub sim: Simulation,
+    pub sim: Box<dyn TissueSolver>,
     pub beats: u32,
     pub bcl_ms: f64,
     pub interval_ms: f64,
@@ -283,7 +290,14 @@ impl SolverRun {
             ..MonodomainConfig::default()
         };
         let stimuli = stimuli(anatomy, &config, bcl_ms, beats)?;
-        let mut sim = Simulation::new(&mesh, kind, config, stimuli)
+        let backend: BackendKind =
+            p.string("backend")
+                .parse()
+                .map_err(|e: SolverError| NodeError::Input {
+                    what: "parameter backend".into(),
+                    reason: e.to_string(),
+                })?;
+        let mut sim = cardiotwin_solver_gpu::tissue_solver(backend, &mesh, kind, config, stimuli)
             .map_err(|e| NodeError::Compute(e.to_string()))?;
         let prepace_beats = u32::try_from(p.i64("prepace_beats")).unwrap_or(0);
         if prepace_beats > 0 && kind != CellModelKind::MitchellSchaeffer {
@@ -407,13 +421,17 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             .map_err(|e| NodeError::Compute(e.to_string()))?;
         let beat = run.beat_at(t);
         if publish_vm {
+            let mut read = Ok(());
             vm_pub.publish_vm_with(t, beat, k == frames, cells, &mut |out| {
-                run.sim.write_vm_mv(out)
+                read = run.sim.write_vm_mv(out);
             })?;
+            read.map_err(|e| NodeError::Compute(e.to_string()))?;
         }
         if let Some((stream, ecg_pub)) = inline.as_mut() {
             vm_scratch.resize(cells, 0.0);
-            run.sim.write_vm_mv(&mut vm_scratch);
+            run.sim
+                .write_vm_mv(&mut vm_scratch)
+                .map_err(|e| NodeError::Compute(e.to_string()))?;
             if let Some(mut block) = stream.push(t, &vm_scratch, k == frames)? {
                 ecg_pub.publish(&mut block)?;
             }
@@ -428,8 +446,16 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
                     ..Header::default()
                 },
                 beat: done,
-                activation_ms: run.sim.activation_times_ms().to_vec(),
-                repolarisation_ms: run.sim.repolarisation_times_ms().to_vec(),
+                activation_ms: run
+                    .sim
+                    .activation_times_ms()
+                    .map_err(|e| NodeError::Compute(e.to_string()))?
+                    .to_vec(),
+                repolarisation_ms: run
+                    .sim
+                    .repolarisation_times_ms()
+                    .map_err(|e| NodeError::Compute(e.to_string()))?
+                    .to_vec(),
             };
             act_pub.publish(&mut m)?;
             // Changes that apply at the next beat take effect here, between two beats.

@@ -52,6 +52,31 @@ impl VoltageTable {
         true
     }
 
+    /// Rows (voltages) of the table.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Values per row.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// Voltage of row 0 (mV).
+    pub fn v_min_mv(&self) -> f64 {
+        self.v_min_mv
+    }
+
+    /// Rows per mV.
+    pub fn rows_per_mv(&self) -> f64 {
+        self.inv_step
+    }
+
+    /// Row-major values, `rows() * cols()` of them (what a GPU uploads).
+    pub fn values(&self) -> &[f64] {
+        &self.data
+    }
+
     pub fn bytes(&self) -> usize {
         self.data.len() * std::mem::size_of::<f64>()
     }
