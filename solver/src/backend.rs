@@ -92,6 +92,19 @@ pub trait TissueSolver: Send + std::fmt::Debug {
     fn traffic_bytes_per_cell_step(&self) -> Option<f64> {
         None
     }
+    /// Puts a lead-field matrix (`rows` rows of `len()` weights, row-major) where the state
+    /// is, so that [`TissueSolver::lead_field_potentials`] can form `W V` without V leaving
+    /// the device. False: this backend has no such product, multiply a V frame on the host.
+    fn upload_lead_field(&mut self, _weights: &[f32], _rows: usize) -> Result<bool, SolverError> {
+        Ok(false)
+    }
+    /// `W V` at the current V for the uploaded lead field, one potential per row.
+    fn lead_field_potentials(&mut self, _out: &mut [f64]) -> Result<(), SolverError> {
+        Err(SolverError::Device(format!(
+            "the {} backend has no lead-field product of its own",
+            self.backend()
+        )))
+    }
 
     /// Sets every (cell type, scenario) class of the tissue to its pre-paced steady state from
     /// `cache`, pacing missing entries (`beats` at `bcl_ms`, single-cell step `dt_ms`, IKs

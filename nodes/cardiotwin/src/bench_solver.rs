@@ -130,7 +130,8 @@ pub fn ventricle(a: &VentricleArgs) -> anyhow::Result<i32> {
         ("backend", json!(a.backend.name())),
         ("threads", json!(a.threads)),
         ("beats", json!(1)),
-        ("bcl_ms", json!(a.ms.max(1.0))),
+        ("bcl_ms", json!(1000.0)),
+        ("duration_ms", json!(a.ms)),
         ("prepace_beats", json!(0)),
     ] {
         p.set(k, &v)
@@ -190,7 +191,7 @@ pub fn ventricle(a: &VentricleArgs) -> anyhow::Result<i32> {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         println!(
-            "{} ventricle ({}, {} cells at {} mm), {} at dt {} ms on {}:",
+            "{} ventricle ({}, {} cells at {} mm), {} ms at dt {} ms on {}:",
             r.subject, r.model, r.cells, r.dx_mm, r.simulated_ms, r.dt_ms, r.device
         );
         println!(

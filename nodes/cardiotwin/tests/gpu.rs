@@ -84,8 +84,8 @@ fn no_adapter_is_a_clear_error() {
     assert!(stderr_of(&o).contains("unknown backend `quantum`"));
 }
 
-/// A launched pipeline whose solver node runs on the GPU (`backend = "gpu"`) ends in a
-/// diagnosis, as on the CPU; a solver node asked for a backend that does not exist fails
+/// A launched pipeline whose solver node runs on the GPU (`backend = "gpu"`), forming the
+/// inline ECG's `W V` on the device, ends in a diagnosis as on the CPU; a solver node asked for a backend that does not exist fails
 /// with the parameter named.
 #[test]
 fn a_pipeline_runs_its_solver_on_the_gpu() {
@@ -144,5 +144,60 @@ role = "task"
     let err = stderr_of(&o);
     assert!(o.status.success(), "{err}");
     assert!(err.contains("GPU adapter"), "{err}");
+    assert!(err.contains("inline ECG on the device"), "{err}");
     assert!(err.contains("of 1 electrode placements"), "{err}");
+}
+
+fn ventricle(backend: &str) -> serde_json::Value {
+    let o = cardiotwin()
+        .args([
+            "bench",
+            "ventricle",
+            "--dx",
+            "3",
+            "--ms",
+            "20",
+            "--model",
+            "tt06",
+        ])
+        .args(["--backend", backend, "--json"])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{backend}: {}", stderr_of(&o));
+    serde_json::from_slice(&o.stdout).expect("JSON")
+}
+
+/// `bench ventricle` on a coarse heart: the same cells and steps on both backends, the
+/// figures a throughput claim needs, and (GPU) the state traffic and the device's copy
+/// bandwidth.
+#[test]
+fn ventricle_bench_reports_throughput_on_both_backends() {
+    let cpu = ventricle("cpu");
+    assert!(cpu["cells"].as_u64().is_some_and(|c| c > 100), "{cpu}");
+    assert_eq!(cpu["steps"], 2000, "20 ms at dt 0.01: {cpu}");
+    for k in [
+        "wall_s",
+        "cell_steps_per_s",
+        "extrapolated_wall_s",
+        "setup_s",
+    ] {
+        assert!(cpu[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {cpu}");
+    }
+    assert!(cpu["state_gb_per_s"].is_null());
+    if !have_gpu() {
+        return;
+    }
+    let gpu = ventricle("gpu");
+    assert_eq!(gpu["cells"], cpu["cells"]);
+    assert_eq!(gpu["steps"], cpu["steps"]);
+    assert!(
+        gpu["state_gb_per_s"].as_f64().is_some_and(|x| x > 0.0),
+        "{gpu}"
+    );
+    assert!(
+        gpu["device_copy_gb_per_s"]
+            .as_f64()
+            .is_some_and(|x| x > 0.0),
+        "{gpu}"
+    );
 }

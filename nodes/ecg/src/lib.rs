@@ -179,6 +179,11 @@ impl EcgStream {
         &self.excluded
     }
 
+    /// The lead fields, for a backend that forms `W V` where the state is.
+    pub fn matrix(&self) -> &LeadFieldMatrix {
+        &self.matrix
+    }
+
     /// Adds one Vm frame (one sample of every lead of every set); returns a block when one
     /// is full or the frame is the run's last.
     pub fn push(
@@ -187,12 +192,26 @@ impl EcgStream {
         vm_mv: &[f32],
         last: bool,
     ) -> Result<Option<EcgBlock>, NodeError> {
-        self.matrix
-            .apply(vm_mv, &mut self.potentials)
-            .map_err(|e| NodeError::Compute(e.to_string()))?;
+        let mut potentials = std::mem::take(&mut self.potentials);
+        let applied = self.matrix.apply(vm_mv, &mut potentials);
+        let out = applied
+            .map_err(|e| NodeError::Compute(e.to_string()))
+            .and_then(|()| self.push_potentials(t_ms, &potentials, last));
+        self.potentials = potentials;
+        out
+    }
+
+    /// As [`EcgStream::push`] for electrode potentials already formed (`W V`, one per row of
+    /// [`EcgStream::matrix`]), e.g. by the solver's device.
+    pub fn push_potentials(
+        &mut self,
+        t_ms: f64,
+        potentials: &[f64],
+        last: bool,
+    ) -> Result<Option<EcgBlock>, NodeError> {
         let leads = self
             .matrix
-            .twelve_leads(&self.potentials)
+            .twelve_leads(potentials)
             .map_err(|e| NodeError::Compute(e.to_string()))?;
         if self.n == 0 {
             self.t0_ms = t_ms;

@@ -392,6 +392,26 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             });
         }
     };
+    // A device backend forms the inline ECG where V is: only the potentials come back.
+    let mut potentials = Vec::new();
+    let device_ecg = match inline.as_ref() {
+        Some((stream, _)) => {
+            let m = stream.matrix();
+            potentials = vec![0.0; m.rows()];
+            let on_device = run
+                .sim
+                .upload_lead_field(m.weights(), m.rows())
+                .map_err(|e| NodeError::Compute(format!("lead fields on the device: {e}")))?;
+            if on_device {
+                tracing::info!(
+                    rows = m.rows(),
+                    "inline ECG on the device: W V formed where V is"
+                );
+            }
+            on_device
+        }
+        None => false,
+    };
     let publish_vm = ctx.params.bool("publish_vm");
     let mut vm_pub = ctx.bus.publisher_on::<VmFrame>(
         <VmFrame as cardiotwin_msgs::Message>::TOPIC,
@@ -428,11 +448,19 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             read.map_err(|e| NodeError::Compute(e.to_string()))?;
         }
         if let Some((stream, ecg_pub)) = inline.as_mut() {
-            vm_scratch.resize(cells, 0.0);
-            run.sim
-                .write_vm_mv(&mut vm_scratch)
-                .map_err(|e| NodeError::Compute(e.to_string()))?;
-            if let Some(mut block) = stream.push(t, &vm_scratch, k == frames)? {
+            let block = if device_ecg {
+                run.sim
+                    .lead_field_potentials(&mut potentials)
+                    .map_err(|e| NodeError::Compute(e.to_string()))?;
+                stream.push_potentials(t, &potentials, k == frames)?
+            } else {
+                vm_scratch.resize(cells, 0.0);
+                run.sim
+                    .write_vm_mv(&mut vm_scratch)
+                    .map_err(|e| NodeError::Compute(e.to_string()))?;
+                stream.push(t, &vm_scratch, k == frames)?
+            };
+            if let Some(mut block) = block {
                 ecg_pub.publish(&mut block)?;
             }
         }

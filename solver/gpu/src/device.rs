@@ -127,10 +127,16 @@ impl GpuDevice {
 }
 
 /// The device's buffer-to-buffer copy bandwidth in GB/s, counting the read and the write:
-/// the ceiling a memory-bound kernel can reach. Copies up to 1 GiB ten times.
+/// the ceiling a memory-bound kernel can reach. Copies 1 GiB ten times (64 MiB on a
+/// software driver, whose memory is the host's).
 pub fn copy_bandwidth_gb_s() -> Result<f64, SolverError> {
     let gpu = GpuDevice::open()?;
-    let bytes = gpu.limits.max_buffer_size.min(1 << 30) & !3;
+    let size: u64 = if gpu.info.device_type == wgpu::DeviceType::Cpu {
+        64 << 20
+    } else {
+        1 << 30
+    };
+    let bytes = gpu.limits.max_buffer_size.min(size) & !3;
     let make = |usage| {
         gpu.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("bandwidth"),

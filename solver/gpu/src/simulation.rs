@@ -1080,6 +1080,15 @@ impl TissueSolver for GpuSimulation {
         Some(self.state_bytes_per_cell_step())
     }
 
+    fn upload_lead_field(&mut self, weights: &[f32], rows: usize) -> Result<bool, SolverError> {
+        GpuSimulation::upload_lead_field(self, weights, rows)?;
+        Ok(true)
+    }
+
+    fn lead_field_potentials(&mut self, out: &mut [f64]) -> Result<(), SolverError> {
+        GpuSimulation::lead_field_potentials(self, out)
+    }
+
     fn set_conductivity(
         &mut self,
         mesh: &VoxelMesh,
