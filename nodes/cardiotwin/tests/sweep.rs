@@ -240,22 +240,25 @@ fn a_sweep_killed_half_way_resumes_without_redoing_or_duplicating() {
 /// CAP_SYS_ADMIN); removed on drop.
 struct Netns {
     names: [String; 2],
+    links: [String; 2],
+}
+
+fn ip(args: &[&str]) -> bool {
+    std::process::Command::new("ip")
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
 }
 
 impl Netns {
-    fn create() -> Option<Self> {
+    /// Two namespaces named after `tag` (one letter: tests run in parallel) and this process.
+    fn create(tag: char) -> Option<Self> {
         let id = std::process::id() % 10_000;
-        let names = [format!("ct-a-{id}"), format!("ct-b-{id}")];
-        let ip = |args: &[&str]| {
-            std::process::Command::new("ip")
-                .args(args)
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .status()
-                .is_ok_and(|s| s.success())
-        };
+        let names = [format!("ct{tag}a-{id}"), format!("ct{tag}b-{id}")];
         let (a, b) = (names[0].as_str(), names[1].as_str());
-        let (va, vb) = (format!("cta{id}"), format!("ctb{id}"));
+        let (va, vb) = (format!("ct{tag}a{id}"), format!("ct{tag}b{id}"));
         let ok = ip(&["netns", "add", a])
             && ip(&["netns", "add", b])
             && ip(&[
@@ -267,8 +270,42 @@ impl Netns {
             && ip(&["-n", b, "link", "set", &vb, "up"])
             && ip(&["-n", a, "link", "set", "lo", "up"])
             && ip(&["-n", b, "link", "set", "lo", "up"]);
-        let ns = Netns { names };
+        let ns = Netns {
+            names,
+            links: [va, vb],
+        };
         ok.then_some(ns)
+    }
+
+    /// Takes namespace `i`'s end of the link down or up: packets are dropped, not refused.
+    fn set_link(&self, i: usize, up: bool) {
+        let state = if up { "up" } else { "down" };
+        assert!(
+            ip(&["-n", &self.names[i], "link", "set", &self.links[i], state]),
+            "link {state}"
+        );
+    }
+
+    /// Shapes both ends to `rate` with a token bucket (the kernel here has no netem): large
+    /// messages queue and arrive late.
+    fn throttle(&self, rate: &str) {
+        for i in 0..2 {
+            let ok = std::process::Command::new("ip")
+                .args([
+                    "netns",
+                    "exec",
+                    &self.names[i],
+                    "tc",
+                    "qdisc",
+                    "replace",
+                    "dev",
+                ])
+                .args([&self.links[i], "root", "tbf", "rate", rate])
+                .args(["burst", "16kbit", "latency", "10s"])
+                .status()
+                .is_ok_and(|s| s.success());
+            assert!(ok, "tc tbf on {}", self.links[i]);
+        }
     }
 
     /// `cmd` run inside namespace `i`.
@@ -306,7 +343,7 @@ fn zenoh_sweep_completes_when_a_worker_is_killed_mid_job() {
         // A finer step: each job runs for a few seconds, so it is still running when killed.
         "dt_ms = 0.01\n",
     );
-    let netns = Netns::create();
+    let netns = Netns::create('k');
     let (host_a, port) = match &netns {
         Some(_) => ("10.231.0.1", 7460),
         None => {
@@ -503,5 +540,106 @@ fn the_study_sweep_is_two_hundred_simulations() {
         stdout_of(&o).contains("200 array tasks"),
         "{}",
         stdout_of(&o)
+    );
+}
+
+/// What a sweep whose only worker sits across a misbehaving link reports.
+struct LinkRun {
+    outcome: Value,
+    /// Worker log lines seen while the link was down.
+    during_drop: Vec<String>,
+}
+
+/// The controller in one network namespace, its only worker in another; once the worker has
+/// started its first job the link goes down for `drop`, then comes back shaped to 2 Mbit/s
+/// for the rest of the sweep (each result queues behind the last).
+fn sweep_over_a_bad_link(tag: char, drop: Duration) -> Option<LinkRun> {
+    let Some(ns) = Netns::create(tag) else {
+        eprintln!("skipped: network namespaces need root (ip netns)");
+        return None;
+    };
+    let (file, out) = sweep_file(&format!("link-{tag}"), "dt_ms = 0.01\n");
+    let endpoint = format!("tcp/10.231.0.1:{}", 7460 + u32::from(tag) % 100);
+    let session = format!("sweep-link-{tag}-{}", std::process::id());
+    let mut control = cardiotwin();
+    control
+        .args(["sweep", "--workers", "0", "--json"])
+        .args(["--session", &session, "--transport", "zenoh"])
+        .args(["--zenoh-listen", &endpoint])
+        .arg(&file);
+    let (mut control, control_log) = spawn_logged(ns.wrap(0, &control));
+    let mut worker = cardiotwin();
+    worker
+        .args(["node", "worker", "--name", "far", "--session", &session])
+        .args(["--transport", "zenoh", "--zenoh-connect", &endpoint]);
+    let (mut worker, worker_log) = spawn_logged(ns.wrap(1, &worker));
+    wait_line(&worker_log, "started", Duration::from_secs(120));
+    ns.set_link(1, false);
+    std::thread::sleep(drop);
+    let during_drop: Vec<String> = worker_log.try_iter().collect();
+    ns.set_link(1, true);
+    ns.throttle("2mbit");
+    let deadline = Instant::now() + Duration::from_secs(400);
+    let status = loop {
+        if let Some(s) = control.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "sweep did not finish");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let _ = worker.kill();
+    let _ = worker.wait();
+    let mut stdout = String::new();
+    use std::io::Read;
+    control
+        .stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut stdout)
+        .expect("read");
+    let log: Vec<String> = control_log.try_iter().collect();
+    assert!(status.success(), "{log:#?}");
+    let outcome: Value = serde_json::from_str(&stdout).expect("JSON outcome");
+    assert_eq!(outcome["jobs"], 4, "{outcome}");
+    assert_eq!(outcome["done_now"], 4, "{outcome}");
+    assert_complete(&out, 4);
+    Some(LinkRun {
+        outcome,
+        during_drop,
+    })
+}
+
+/// A 5 s drop, below Zenoh's 10 s lease: the session survives, and the result the worker
+/// finished while its link was down (a job takes about 3 s here) arrives once the link is
+/// back. The lossless streams recover: every job done once, none re-queued, every result
+/// stored once, through the shaped link too.
+#[test]
+fn zenoh_sweep_survives_a_short_drop_and_a_throttled_link() {
+    let Some(run) = sweep_over_a_bad_link('s', Duration::from_secs(5)) else {
+        return;
+    };
+    let finished_offline = run.during_drop.iter().any(|l| l.contains(": done in"));
+    eprintln!("a result was finished while the link was down: {finished_offline}");
+    assert_eq!(
+        run.outcome["requeued"], 0,
+        "nothing was lost: {}",
+        run.outcome
+    );
+}
+
+/// A 20 s drop, past the lease: the controller loses the worker's session, says so and
+/// re-queues its job; the worker reconnects when the link is back and the sweep still ends
+/// with every result stored once (a late copy of the lost job's result is dropped as a
+/// duplicate, not stored twice).
+#[test]
+fn zenoh_sweep_requeues_across_a_drop_longer_than_the_lease() {
+    let Some(run) = sweep_over_a_bad_link('d', Duration::from_secs(20)) else {
+        return;
+    };
+    eprintln!("{}", run.outcome);
+    assert!(
+        run.outcome["requeued"].as_u64().unwrap_or(0) >= 1,
+        "the job in flight was re-queued: {}",
+        run.outcome
     );
 }
