@@ -309,3 +309,82 @@ fn a_killed_node_restarted_rejoins_its_session() {
         .status();
     assert!(second.wait().expect("exits").success());
 }
+
+/// Zenoh between two network namespaces, the link down for 15 s (past the 10 s lease, so
+/// the sessions close): the anatomy node in one namespace, readers in the other. A reader
+/// that stays up through the drop hears the node's status again once the link is back (its
+/// session reconnects by itself), and a reader that joins afterwards still gets the latched
+/// anatomy, published once, before the drop.
+#[test]
+fn zenoh_readers_recover_from_a_link_drop_and_latched_topics_still_arrive() {
+    let Some(ns) = common::Netns::create('t') else {
+        eprintln!("skipped: network namespaces need root (ip netns)");
+        return;
+    };
+    let endpoint = "tcp/10.231.0.1:7470";
+    let session = format!("linkdrop-{}", std::process::id());
+    let zenoh = |c: &mut std::process::Command| {
+        c.args(["--session", &session, "--transport", "zenoh"]);
+    };
+    let mut anatomy = cardiotwin();
+    anatomy.args(["node", "anatomy", "--param", "spacing_mm=4.0"]);
+    zenoh(&mut anatomy);
+    anatomy.args(["--zenoh-listen", endpoint]);
+    let (mut anatomy, _anatomy_log) = common::spawn_logged(ns.wrap(0, &anatomy));
+    let echo = |topic: &str, count: &str| {
+        let mut c = cardiotwin();
+        c.args([
+            "topic",
+            "echo",
+            topic,
+            "--json",
+            "--count",
+            count,
+            "--timeout-s",
+            "90",
+        ]);
+        zenoh(&mut c);
+        c.args(["--zenoh-connect", endpoint]);
+        ns.wrap(1, &c)
+    };
+    let before = echo("anatomy", "1").output().expect("echo runs");
+    assert!(before.status.success(), "{}", stderr_of(&before));
+    // A reader that stays through the drop; its lines arrive on a channel as they come.
+    let mut status = echo("status", "1000000");
+    status.stdout(std::process::Stdio::piped());
+    let mut status = status.spawn().expect("status reader");
+    let (tx, lines) = std::sync::mpsc::channel::<Instant>();
+    let out = status.stdout.take().expect("stdout");
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for _ in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if tx.send(Instant::now()).is_err() {
+                break;
+            }
+        }
+    });
+    lines
+        .recv_timeout(Duration::from_secs(60))
+        .expect("status arrives before the drop");
+    ns.set_link(1, false);
+    std::thread::sleep(Duration::from_secs(15));
+    while lines.try_recv().is_ok() {}
+    let up = Instant::now();
+    ns.set_link(1, true);
+    let heard = lines
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the reader hears the node again after the link is back");
+    eprintln!("status again {:?} after the link came back", heard - up);
+    let after = echo("anatomy", "1").output().expect("echo runs");
+    let _ = status.kill();
+    let _ = status.wait();
+    let _ = anatomy.kill();
+    let _ = anatomy.wait();
+    assert!(after.status.success(), "{}", stderr_of(&after));
+    let (b, a) = (
+        String::from_utf8_lossy(&before.stdout),
+        String::from_utf8_lossy(&after.stdout),
+    );
+    assert!(b.contains("\"cells\"") || b.contains("subject"), "{b}");
+    assert_eq!(a, b, "the same latched anatomy after the drop");
+}

@@ -5,7 +5,6 @@ mod common;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use common::{cardiotwin, spawn_logged, stderr_of, stdout_of, temp_dir};
@@ -236,103 +235,6 @@ fn a_sweep_killed_half_way_resumes_without_redoing_or_duplicating() {
     assert_complete(&out, 8);
 }
 
-/// Network namespaces joined by a veth pair, when this machine lets us make them (root with
-/// CAP_SYS_ADMIN); removed on drop.
-struct Netns {
-    names: [String; 2],
-    links: [String; 2],
-}
-
-fn ip(args: &[&str]) -> bool {
-    std::process::Command::new("ip")
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
-impl Netns {
-    /// Two namespaces named after `tag` (one letter: tests run in parallel) and this process.
-    fn create(tag: char) -> Option<Self> {
-        let id = std::process::id() % 10_000;
-        let names = [format!("ct{tag}a-{id}"), format!("ct{tag}b-{id}")];
-        let (a, b) = (names[0].as_str(), names[1].as_str());
-        let (va, vb) = (format!("ct{tag}a{id}"), format!("ct{tag}b{id}"));
-        let ok = ip(&["netns", "add", a])
-            && ip(&["netns", "add", b])
-            && ip(&[
-                "link", "add", &va, "netns", a, "type", "veth", "peer", "name", &vb, "netns", b,
-            ])
-            && ip(&["-n", a, "addr", "add", "10.231.0.1/24", "dev", &va])
-            && ip(&["-n", b, "addr", "add", "10.231.0.2/24", "dev", &vb])
-            && ip(&["-n", a, "link", "set", &va, "up"])
-            && ip(&["-n", b, "link", "set", &vb, "up"])
-            && ip(&["-n", a, "link", "set", "lo", "up"])
-            && ip(&["-n", b, "link", "set", "lo", "up"]);
-        let ns = Netns {
-            names,
-            links: [va, vb],
-        };
-        ok.then_some(ns)
-    }
-
-    /// Takes namespace `i`'s end of the link down or up: packets are dropped, not refused.
-    fn set_link(&self, i: usize, up: bool) {
-        let state = if up { "up" } else { "down" };
-        assert!(
-            ip(&["-n", &self.names[i], "link", "set", &self.links[i], state]),
-            "link {state}"
-        );
-    }
-
-    /// Shapes both ends to `rate` with a token bucket (the kernel here has no netem): large
-    /// messages queue and arrive late.
-    fn throttle(&self, rate: &str) {
-        for i in 0..2 {
-            let ok = std::process::Command::new("ip")
-                .args([
-                    "netns",
-                    "exec",
-                    &self.names[i],
-                    "tc",
-                    "qdisc",
-                    "replace",
-                    "dev",
-                ])
-                .args([&self.links[i], "root", "tbf", "rate", rate])
-                .args(["burst", "16kbit", "latency", "10s"])
-                .status()
-                .is_ok_and(|s| s.success());
-            assert!(ok, "tc tbf on {}", self.links[i]);
-        }
-    }
-
-    /// `cmd` run inside namespace `i`.
-    fn wrap(&self, i: usize, cmd: &std::process::Command) -> std::process::Command {
-        let mut w = std::process::Command::new("ip");
-        w.args(["netns", "exec", &self.names[i]])
-            .arg(cmd.get_program())
-            .args(cmd.get_args());
-        for (k, v) in cmd.get_envs() {
-            if let Some(v) = v {
-                w.env(k, v);
-            }
-        }
-        w
-    }
-}
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        for n in &self.names {
-            let _ = std::process::Command::new("ip")
-                .args(["netns", "del", n])
-                .status();
-        }
-    }
-}
-
 /// The controller and worker-1 on one host (or network namespace), worker-2 on another; the
 /// second worker is SIGKILLed in the middle of a job. The sweep re-queues that job and
 /// completes with every result once.
@@ -343,7 +245,7 @@ fn zenoh_sweep_completes_when_a_worker_is_killed_mid_job() {
         // A finer step: each job runs for a few seconds, so it is still running when killed.
         "dt_ms = 0.01\n",
     );
-    let netns = Netns::create('k');
+    let netns = common::Netns::create('k');
     let (host_a, port) = match &netns {
         Some(_) => ("10.231.0.1", 7460),
         None => {
@@ -554,7 +456,7 @@ struct LinkRun {
 /// started its first job the link goes down for `drop`, then comes back shaped to 2 Mbit/s
 /// for the rest of the sweep (each result queues behind the last).
 fn sweep_over_a_bad_link(tag: char, drop: Duration) -> Option<LinkRun> {
-    let Some(ns) = Netns::create(tag) else {
+    let Some(ns) = common::Netns::create(tag) else {
         eprintln!("skipped: network namespaces need root (ip netns)");
         return None;
     };

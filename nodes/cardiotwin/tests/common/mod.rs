@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 
 /// The binary under test, logging at info.
 pub fn cardiotwin() -> Command {
@@ -131,7 +131,6 @@ pub fn python_with_bag_readers() -> Option<Command> {
 /// come out of the receiver, which ends when the process closes stderr.
 pub fn spawn_logged(mut cmd: Command) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
     use std::io::{BufRead, BufReader};
-    use std::process::Stdio;
     let mut child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -198,4 +197,101 @@ pub fn assert_sigkilled(report: &serde_json::Value, node: &str) {
             .contains("signal 9 (SIGKILL)"),
         "{report}"
     );
+}
+
+/// Two network namespaces joined by a veth pair (10.231.0.1 and 10.231.0.2), when this machine lets us make them (root with
+/// CAP_SYS_ADMIN); removed on drop.
+pub struct Netns {
+    names: [String; 2],
+    links: [String; 2],
+}
+
+fn ip(args: &[&str]) -> bool {
+    std::process::Command::new("ip")
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+impl Netns {
+    /// Two namespaces named after `tag` (one letter: tests run in parallel) and this process.
+    pub fn create(tag: char) -> Option<Self> {
+        let id = std::process::id() % 10_000;
+        let names = [format!("ct{tag}a-{id}"), format!("ct{tag}b-{id}")];
+        let (a, b) = (names[0].as_str(), names[1].as_str());
+        let (va, vb) = (format!("ct{tag}a{id}"), format!("ct{tag}b{id}"));
+        let ok = ip(&["netns", "add", a])
+            && ip(&["netns", "add", b])
+            && ip(&[
+                "link", "add", &va, "netns", a, "type", "veth", "peer", "name", &vb, "netns", b,
+            ])
+            && ip(&["-n", a, "addr", "add", "10.231.0.1/24", "dev", &va])
+            && ip(&["-n", b, "addr", "add", "10.231.0.2/24", "dev", &vb])
+            && ip(&["-n", a, "link", "set", &va, "up"])
+            && ip(&["-n", b, "link", "set", &vb, "up"])
+            && ip(&["-n", a, "link", "set", "lo", "up"])
+            && ip(&["-n", b, "link", "set", "lo", "up"]);
+        let ns = Netns {
+            names,
+            links: [va, vb],
+        };
+        ok.then_some(ns)
+    }
+
+    /// Takes namespace `i`'s end of the link down or up: packets are dropped, not refused.
+    pub fn set_link(&self, i: usize, up: bool) {
+        let state = if up { "up" } else { "down" };
+        assert!(
+            ip(&["-n", &self.names[i], "link", "set", &self.links[i], state]),
+            "link {state}"
+        );
+    }
+
+    /// Shapes both ends to `rate` with a token bucket (the kernel here has no netem): large
+    /// messages queue and arrive late.
+    pub fn throttle(&self, rate: &str) {
+        for i in 0..2 {
+            let ok = std::process::Command::new("ip")
+                .args([
+                    "netns",
+                    "exec",
+                    &self.names[i],
+                    "tc",
+                    "qdisc",
+                    "replace",
+                    "dev",
+                ])
+                .args([&self.links[i], "root", "tbf", "rate", rate])
+                .args(["burst", "16kbit", "latency", "10s"])
+                .status()
+                .is_ok_and(|s| s.success());
+            assert!(ok, "tc tbf on {}", self.links[i]);
+        }
+    }
+
+    /// `cmd` run inside namespace `i`.
+    pub fn wrap(&self, i: usize, cmd: &std::process::Command) -> std::process::Command {
+        let mut w = std::process::Command::new("ip");
+        w.args(["netns", "exec", &self.names[i]])
+            .arg(cmd.get_program())
+            .args(cmd.get_args());
+        for (k, v) in cmd.get_envs() {
+            if let Some(v) = v {
+                w.env(k, v);
+            }
+        }
+        w
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        for n in &self.names {
+            let _ = std::process::Command::new("ip")
+                .args(["netns", "del", n])
+                .status();
+        }
+    }
 }
