@@ -10,6 +10,7 @@ mod ecg_bag;
 mod introspect;
 mod launch;
 mod param;
+mod soak;
 mod study;
 mod sweep;
 
@@ -62,6 +63,10 @@ pub enum Command {
     /// Run a sweep (subjects x scenarios x parameters) over local and remote workers,
     /// resumably; `--slurm` writes a job array, `sweep collect` merges results.
     Sweep(sweep::SweepArgs),
+    /// Loop the streaming pipeline for minutes or hours with live parameter changes, sample
+    /// every node's memory and open files, and check that nothing grows and no iceoryx2
+    /// resource is left behind (exit 1 when something does).
+    Soak(soak::SoakArgs),
     /// Map where on the chest an infarct's ECG signs can be seen: one simulation, a grid of
     /// virtual electrodes (unipolar, against the Wilson terminal), ST, QRS and Tpeak-Tend at
     /// each; pictures (SVG), tables, a Foxglove point cloud and the distance of each standard
@@ -131,5 +136,6 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Sweep(a) => sweep::run(&a),
         Command::Blindspot(a) => blindspot::run(&a),
         Command::Study(a) => study::run(&a),
+        Command::Soak(a) => soak::run(&a),
     }
 }
