@@ -388,3 +388,122 @@ fn zenoh_readers_recover_from_a_link_drop_and_latched_topics_still_arrive() {
     assert!(b.contains("\"cells\"") || b.contains("subject"), "{b}");
     assert_eq!(a, b, "the same latched anatomy after the drop");
 }
+
+/// `launch_configs/zenoh-acl.json5` at work: the anatomy node in one network namespace with
+/// that policy (naming its side of the veth), listening on loopback and on the link. From the
+/// other namespace a reader still gets the anatomy, but a parameter change is dropped by
+/// Zenoh before the node sees it (no acknowledgement; `param set` retries for 5 s, then
+/// fails); from the node's own host, over loopback, the same change is acknowledged.
+#[test]
+fn zenoh_acl_refuses_parameter_changes_from_the_network() {
+    let Some(ns) = common::Netns::create('a') else {
+        eprintln!("skipped: network namespaces need root (ip netns)");
+        return;
+    };
+    let shipped = std::fs::read_to_string(repo_root().join("launch_configs/zenoh-acl.json5"))
+        .expect("the shipped policy");
+    assert!(shipped.contains("interfaces: [\"eth0\"]"), "{shipped}");
+    let dir = temp_dir("acl");
+    let policy = dir.join("acl.json5");
+    std::fs::write(
+        &policy,
+        shipped.replace("\"eth0\"", &format!("\"{}\"", ns.link(0))),
+    )
+    .expect("policy");
+    let session = format!("acl-{}", std::process::id());
+    let (local, remote) = ("tcp/127.0.0.1:7472", "tcp/10.231.0.1:7472");
+    let mut anatomy = cardiotwin();
+    anatomy
+        .args(["node", "anatomy", "--param", "spacing_mm=4.0"])
+        .args(["--session", &session, "--transport", "zenoh"])
+        .arg("--zenoh-config")
+        .arg(&policy)
+        .args(["--zenoh-listen", local, "--zenoh-listen", remote]);
+    let (mut anatomy, anatomy_log) = spawn_logged(ns.wrap(0, &anatomy));
+    let client = |args: &[&str], endpoint: &str| {
+        let mut c = cardiotwin();
+        c.args(args)
+            .args(["--session", &session, "--transport", "zenoh"])
+            .args(["--zenoh-connect", endpoint]);
+        c
+    };
+    let read = client(
+        &[
+            "topic",
+            "echo",
+            "anatomy",
+            "--json",
+            "--count",
+            "1",
+            "--timeout-s",
+            "60",
+        ],
+        remote,
+    );
+    // The node needs a moment to listen; the first reads may find nothing there yet.
+    let mut read = ns.wrap(1, &read).output().expect("echo runs");
+    for _ in 0..20 {
+        if read.status.success() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        let again = client(
+            &[
+                "topic",
+                "echo",
+                "anatomy",
+                "--json",
+                "--count",
+                "1",
+                "--timeout-s",
+                "60",
+            ],
+            remote,
+        );
+        read = ns.wrap(1, &again).output().expect("echo runs");
+    }
+    let set = |ns_i: usize, endpoint: &str, value: &str| {
+        let c = client(
+            &[
+                "param",
+                "set",
+                "anatomy",
+                "age_years",
+                value,
+                "--timeout-s",
+                "5",
+                "--json",
+            ],
+            endpoint,
+        );
+        ns.wrap(ns_i, &c).output().expect("param set runs")
+    };
+    let from_network = set(1, remote, "61");
+    let from_host = set(0, local, "62");
+    let _ = anatomy.kill();
+    let _ = anatomy.wait();
+    let node_log: Vec<String> = anatomy_log.try_iter().collect();
+    assert!(read.status.success(), "remote reads: {}", stderr_of(&read));
+    assert!(
+        !from_network.status.success(),
+        "a change from the network is refused: {}",
+        String::from_utf8_lossy(&from_network.stdout)
+    );
+    assert!(
+        from_host.status.success(),
+        "a change from the host is acknowledged: {}",
+        stderr_of(&from_host)
+    );
+    let ack: serde_json::Value =
+        serde_json::from_slice(&from_host.stdout).expect("the acknowledgement as JSON");
+    assert_eq!(ack["accepted"], true, "{ack}");
+    let applied: Vec<&String> = node_log
+        .iter()
+        .filter(|l| l.contains("parameter change"))
+        .collect();
+    assert_eq!(
+        applied.len(),
+        1,
+        "only the host's change reached the node: {applied:#?}"
+    );
+}

@@ -545,3 +545,88 @@ fn zenoh_sweep_requeues_across_a_drop_longer_than_the_lease() {
         run.outcome
     );
 }
+
+/// A running worker is sent jobs over its session's bus by this test, acting as a controller:
+/// one tampered with (a file path on the worker, `solver.prepace_cache`), then the same job as
+/// the sweep file made it. The worker answers the first with a refusal that names the
+/// parameter, without running it, stays up, and does the second.
+#[test]
+fn a_worker_refuses_a_tampered_job_from_the_bus_and_does_the_next() {
+    use cardiotwin_msgs::SweepCommand;
+    use cardiotwin_node_control::{Assignment, JobReport, SweepSpec};
+    use cardiotwin_runtime::bus::IceoryxTransport;
+    use cardiotwin_runtime::{NodeContext, NodeOptions, ShutdownFlag, TransportKind};
+    let session = format!("tamper-{}", std::process::id());
+    let mut worker = cardiotwin();
+    worker.args(["node", "worker", "--name", "w", "--session", &session]);
+    let (mut worker, worker_log) = spawn_logged(worker);
+    let transport =
+        std::sync::Arc::new(IceoryxTransport::new(&format!("{session}-ctl")).expect("iceoryx2"));
+    let mut opts = NodeOptions::new(&session, TransportKind::Iceoryx2);
+    opts.name = Some("ctl".into());
+    let ctx = NodeContext::new(transport, &opts, "test", vec![], ShutdownFlag::default())
+        .expect("controller node");
+    let mut jobs_out = ctx.bus.publisher::<SweepCommand>().expect("publisher");
+    let mut results = ctx.bus.subscriber::<SweepCommand>().expect("subscriber");
+    let (file, _) = sweep_file("tamper", "");
+    let good = SweepSpec::load(&file).expect("sweep file").jobs()[0].clone();
+    let mut tampered = good.clone();
+    tampered
+        .params
+        .get_mut("solver")
+        .expect("solver stage")
+        .insert("prepace_cache".into(), "/etc/cron.d/cardiotwin".into());
+    // The answer to `job`: the first report for which `refusal` says whether it refuses.
+    let mut ask = |job: &cardiotwin_node_control::Job, refusal: bool| -> JobReport {
+        let spec_json = serde_json::to_string(&Assignment {
+            worker: "w".into(),
+            job: job.clone(),
+        })
+        .expect("JSON");
+        let deadline = Instant::now() + Duration::from_secs(120);
+        let mut next_send = Instant::now();
+        loop {
+            assert!(Instant::now() < deadline, "no answer from the worker");
+            // Until the worker has subscribed, a job may reach no one: send it again.
+            if Instant::now() >= next_send {
+                next_send = Instant::now() + Duration::from_secs(3);
+                jobs_out
+                    .publish(&mut SweepCommand {
+                        sweep_id: "tamper".into(),
+                        action: "job".into(),
+                        spec_json: spec_json.clone(),
+                        ..SweepCommand::default()
+                    })
+                    .expect("publish");
+            }
+            if let Some(cmd) = results.recv(Duration::from_millis(200)).expect("receive") {
+                if cmd.action == "result" {
+                    let report: JobReport = serde_json::from_str(&cmd.spec_json).expect("a report");
+                    let refuses = report
+                        .error
+                        .as_deref()
+                        .is_some_and(|e| e.starts_with("refused"));
+                    if refuses == refusal {
+                        return report;
+                    }
+                }
+            }
+        }
+    };
+    let refused = ask(&tampered, true);
+    let done = ask(&good, false);
+    let _ = worker.kill();
+    let _ = worker.wait();
+    let log: Vec<String> = worker_log.try_iter().collect();
+    let why = refused.error.clone().unwrap_or_default();
+    assert!(refused.result.is_none(), "{refused:?}");
+    assert!(
+        why.contains("refused") && why.contains("prepace_cache"),
+        "{why}"
+    );
+    assert!(!std::path::Path::new("/etc/cron.d/cardiotwin").exists());
+    assert!(
+        done.error.is_none() && done.result.is_some(),
+        "{done:?}\n{log:#?}"
+    );
+}

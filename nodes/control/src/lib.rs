@@ -680,6 +680,24 @@ pub fn run_worker(ctx: &mut NodeContext) -> Result<(), NodeError> {
             continue;
         }
         let job = assignment.job;
+        if let Err(e) = job.check_remote() {
+            tracing::error!("refused a job from {}: {e}", cmd.header.source_node);
+            let report = JobReport {
+                worker: name.clone(),
+                job_id: job.id.clone(),
+                result: None,
+                error: Some(format!("refused: {e}")),
+            };
+            let mut msg = SweepCommand {
+                sweep_id: cmd.sweep_id.clone(),
+                action: "result".into(),
+                spec_json: serde_json::to_string(&report)
+                    .map_err(|e| NodeError::Compute(e.to_string()))?,
+                ..SweepCommand::default()
+            };
+            results.publish(&mut msg)?;
+            continue;
+        }
         tracing::info!("job {}: started", job.id);
         let state = Mutex::new((0.0, String::from("starting")));
         let cancel = AtomicBool::new(false);

@@ -345,7 +345,49 @@ impl SweepSpec {
     }
 }
 
+/// Parameters that name a file on the machine that runs the job: a job that came over the
+/// network may not choose them (the worker's own defaults apply).
+const WORKER_PATHS: [(&str, &str); 1] = [("solver", "prepace_cache")];
+
 impl Job {
+    /// Checks a job that arrived over the bus as the sweep file's jobs are checked when the
+    /// file is read, plus what a file on this machine may do and a stranger may not: its id
+    /// is short and file-name safe, every stage is known and every stage's parameters
+    /// validate, and it names no path on this machine (`solver.prepace_cache`).
+    pub fn check_remote(&self) -> Result<(), SweepError> {
+        let fail = |message: String| SweepError::Job {
+            job: self.id.chars().take(80).collect(),
+            message,
+        };
+        let safe = |c: char| c.is_ascii_alphanumeric() || "._=+-".contains(c);
+        if self.id.is_empty() || self.id.len() > 200 || !self.id.chars().all(safe) {
+            return Err(fail(format!(
+                "job id {:?}: expected 1 to 200 letters, digits or ._=+-",
+                self.id.chars().take(80).collect::<String>()
+            )));
+        }
+        for (stage, values) in &self.params {
+            if !STAGES.contains(&stage.as_str()) {
+                return Err(fail(format!(
+                    "unknown stage [{stage}] (expected {})",
+                    STAGES.join(", ")
+                )));
+            }
+            for (s, name) in WORKER_PATHS {
+                let named = values
+                    .get(name)
+                    .is_some_and(|v| v.as_str().is_none_or(|p| !p.is_empty()));
+                if s == stage && named {
+                    return Err(fail(format!(
+                        "[{stage}] {name}: a job from the network may not name a file on the worker"
+                    )));
+                }
+            }
+            self.store(stage)?;
+        }
+        Ok(())
+    }
+
     /// This job's parameters of one stage, checked.
     pub fn store(&self, stage: &str) -> Result<ParamStore, SweepError> {
         let empty = Map::new();
@@ -380,6 +422,48 @@ bcl_ms = 500.0
 [vary]
 "solver.dt_ms" = [0.05, 0.1]
 "#;
+
+    /// Every job of a file passes the remote check; the same job tampered with in transit
+    /// (a path on the worker, an unknown stage, a bad value, a hostile id) is refused with
+    /// what is wrong named.
+    #[test]
+    fn jobs_from_the_network_are_checked_like_a_file() {
+        let spec = SweepSpec::parse(FILE, Path::new("small.toml")).expect("parses");
+        let jobs = spec.jobs();
+        for j in &jobs {
+            j.check_remote().expect("a file's job passes");
+        }
+        let refused = |f: &dyn Fn(&mut Job)| {
+            let mut j = jobs[0].clone();
+            f(&mut j);
+            j.check_remote().expect_err("refused").to_string()
+        };
+        let e = refused(&|j| {
+            j.params
+                .get_mut("solver")
+                .expect("solver")
+                .insert("prepace_cache".into(), "/etc/cron.d/x".into());
+        });
+        assert!(
+            e.contains("prepace_cache") && e.contains("may not name a file"),
+            "{e}"
+        );
+        let e = refused(&|j| {
+            j.params.insert("shell".into(), Map::new());
+        });
+        assert!(e.contains("unknown stage [shell]"), "{e}");
+        let e = refused(&|j| {
+            j.params
+                .get_mut("anatomy")
+                .expect("anatomy")
+                .insert("spacing_mm".into(), (-1.0).into());
+        });
+        assert!(e.contains("[anatomy]") && e.contains("spacing_mm"), "{e}");
+        let e = refused(&|j| j.id = "../../etc/passwd".into());
+        assert!(e.contains("job id"), "{e}");
+        let e = refused(&|j| j.id = "x".repeat(5000));
+        assert!(e.contains("job id") && e.len() < 400, "{e}");
+    }
 
     #[test]
     fn jobs_cover_the_grid_with_stable_ids() {

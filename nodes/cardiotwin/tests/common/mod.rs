@@ -240,6 +240,11 @@ impl Netns {
         ok.then_some(ns)
     }
 
+    /// Namespace `i`'s end of the veth pair.
+    pub fn link(&self, i: usize) -> &str {
+        &self.links[i]
+    }
+
     /// Takes namespace `i`'s end of the link down or up: packets are dropped, not refused.
     pub fn set_link(&self, i: usize, up: bool) {
         let state = if up { "up" } else { "down" };
