@@ -599,16 +599,16 @@ fn a_worker_refuses_a_tampered_job_from_the_bus_and_does_the_next() {
                     })
                     .expect("publish");
             }
-            if let Some(cmd) = results.recv(Duration::from_millis(200)).expect("receive") {
-                if cmd.action == "result" {
-                    let report: JobReport = serde_json::from_str(&cmd.spec_json).expect("a report");
-                    let refuses = report
-                        .error
-                        .as_deref()
-                        .is_some_and(|e| e.starts_with("refused"));
-                    if refuses == refusal {
-                        return report;
-                    }
+            if let Some(cmd) = results.recv(Duration::from_millis(200)).expect("receive")
+                && cmd.action == "result"
+            {
+                let report: JobReport = serde_json::from_str(&cmd.spec_json).expect("a report");
+                let refuses = report
+                    .error
+                    .as_deref()
+                    .is_some_and(|e| e.starts_with("refused"));
+                if refuses == refusal {
+                    return report;
                 }
             }
         }
