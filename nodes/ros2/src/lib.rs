@@ -345,6 +345,12 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             let client = ParamClient::new(&ctx.bus)?;
             let mut d = DdsBridge::new(domain, interfaces, NAMESPACE, client, declared.clone())
                 .map_err(dds_err)?;
+            // RustDDS binds its UDP sockets to 0.0.0.0 whatever `with_only_networks` says (it
+            // only limits what the participant announces and where it multicasts); ros2-client
+            // offers no bind address. Say so: this is the one socket of a session off loopback.
+            tracing::warn!(
+                "DDS receives on every interface: RustDDS binds its discovery and data UDP ports (domain {domain}) to 0.0.0.0; dds = false keeps the node on loopback (rmw_zenoh only), or run it in a network namespace"
+            );
             let mut own = ctx.params.to_msg();
             own.node = ctx.name().to_string();
             d.declare_own(&own).map_err(dds_err)?;
