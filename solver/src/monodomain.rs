@@ -259,6 +259,27 @@ pub fn check_setup(
     Ok(())
 }
 
+/// A live conductivity change of a simulation of `cells` cells built on `mesh` with
+/// `config`: the new configuration and diffusion operator (refusing another mesh).
+pub fn reconfigure(
+    config: &MonodomainConfig,
+    cells: usize,
+    mesh: &VoxelMesh,
+    conductivity: Conductivity,
+) -> Result<(MonodomainConfig, DiffusionOperator), SolverError> {
+    if mesh.len() != cells {
+        return Err(SolverError::Parameter {
+            name: "mesh",
+            value: mesh.len() as f64,
+            expected: "the mesh the simulation was built on",
+        });
+    }
+    let mut config = config.clone();
+    config.conductivity = conductivity;
+    let op = DiffusionOperator::new(mesh, &conductivity, config.chi_per_mm, config.cm_uf_per_cm2)?;
+    Ok((config, op))
+}
+
 /// The distinct (cell type, scenario) classes of a tissue in order of first appearance, and
 /// each cell's index into them: one parameter set per class.
 pub fn classify_cells(
@@ -559,17 +580,7 @@ impl Simulation {
         mesh: &VoxelMesh,
         conductivity: Conductivity,
     ) -> Result<(), SolverError> {
-        if mesh.len() != self.len() {
-            return Err(SolverError::Parameter {
-                name: "mesh",
-                value: mesh.len() as f64,
-                expected: "the mesh the simulation was built on",
-            });
-        }
-        let mut config = self.config.clone();
-        config.conductivity = conductivity;
-        let op =
-            DiffusionOperator::new(mesh, &conductivity, config.chi_per_mm, config.cm_uf_per_cm2)?;
+        let (config, op) = reconfigure(&self.config, self.len(), mesh, conductivity)?;
         self.substeps = substeps_for(&config, &op)?;
         self.op = op;
         self.config = config;

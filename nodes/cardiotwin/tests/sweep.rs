@@ -288,30 +288,10 @@ fn zenoh_sweep_completes_when_a_worker_is_killed_mid_job() {
     w2.kill().expect("SIGKILL worker 2");
     let _ = w2.wait();
     let killed = Instant::now();
-    let deadline = Instant::now() + Duration::from_secs(300);
-    let status = loop {
-        if let Some(s) = control.try_wait().expect("wait") {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "sweep did not finish");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let outcome = sweep_outcome(&mut control, &control_log, Duration::from_secs(300));
     let after_kill = killed.elapsed();
     let _ = w1.kill();
     let _ = w1.wait();
-    let mut stdout = String::new();
-    use std::io::Read;
-    control
-        .stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut stdout)
-        .expect("read");
-    let log: Vec<String> = control_log.try_iter().collect();
-    assert!(status.success(), "{log:#?}");
-    let outcome: Value = serde_json::from_str(&stdout).expect("JSON outcome");
-    assert_eq!(outcome["jobs"], 4, "{outcome}");
-    assert_eq!(outcome["done_now"], 4, "{outcome}");
     assert!(outcome["requeued"].as_u64().unwrap_or(0) >= 1, "{outcome}");
     assert!(
         after_kill < Duration::from_secs(100),
@@ -445,6 +425,37 @@ fn the_study_sweep_is_two_hundred_simulations() {
     );
 }
 
+/// Waits (at most `within`) for a `sweep --json` of the four-job file to end, checks it
+/// succeeded with every job done now, and returns its JSON outcome.
+fn sweep_outcome(
+    control: &mut std::process::Child,
+    log: &std::sync::mpsc::Receiver<String>,
+    within: Duration,
+) -> Value {
+    let deadline = Instant::now() + within;
+    let status = loop {
+        if let Some(s) = control.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "sweep did not finish");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut stdout = String::new();
+    use std::io::Read;
+    control
+        .stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut stdout)
+        .expect("read");
+    let lines: Vec<String> = log.try_iter().collect();
+    assert!(status.success(), "{lines:#?}");
+    let outcome: Value = serde_json::from_str(&stdout).expect("JSON outcome");
+    assert_eq!(outcome["jobs"], 4, "{outcome}");
+    assert_eq!(outcome["done_now"], 4, "{outcome}");
+    outcome
+}
+
 /// What a sweep whose only worker sits across a misbehaving link reports.
 struct LinkRun {
     outcome: Value,
@@ -481,29 +492,9 @@ fn sweep_over_a_bad_link(tag: char, drop: Duration) -> Option<LinkRun> {
     let during_drop: Vec<String> = worker_log.try_iter().collect();
     ns.set_link(1, true);
     ns.throttle("2mbit");
-    let deadline = Instant::now() + Duration::from_secs(400);
-    let status = loop {
-        if let Some(s) = control.try_wait().expect("wait") {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "sweep did not finish");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let outcome = sweep_outcome(&mut control, &control_log, Duration::from_secs(400));
     let _ = worker.kill();
     let _ = worker.wait();
-    let mut stdout = String::new();
-    use std::io::Read;
-    control
-        .stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut stdout)
-        .expect("read");
-    let log: Vec<String> = control_log.try_iter().collect();
-    assert!(status.success(), "{log:#?}");
-    let outcome: Value = serde_json::from_str(&stdout).expect("JSON outcome");
-    assert_eq!(outcome["jobs"], 4, "{outcome}");
-    assert_eq!(outcome["done_now"], 4, "{outcome}");
     assert_complete(&out, 4);
     Some(LinkRun {
         outcome,

@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use cardiotwin_solver::monodomain::{check_setup, classify_cells, explicit_substeps};
+use cardiotwin_solver::monodomain::{check_setup, classify_cells, explicit_substeps, reconfigure};
 use cardiotwin_solver::{
     BackendKind, CellModelKind, CellType, Conductivity, DiffusionOperator, DiffusionScheme,
     MonodomainConfig, Scenario, SolverError, Stimulus, TissueSolver, VoxelMesh,
@@ -1094,17 +1094,7 @@ impl TissueSolver for GpuSimulation {
         mesh: &VoxelMesh,
         conductivity: Conductivity,
     ) -> Result<(), SolverError> {
-        if mesh.len() != self.n as usize {
-            return Err(SolverError::Parameter {
-                name: "mesh",
-                value: mesh.len() as f64,
-                expected: "the mesh the simulation was built on",
-            });
-        }
-        let mut config = self.config.clone();
-        config.conductivity = conductivity;
-        let op =
-            DiffusionOperator::new(mesh, &conductivity, config.chi_per_mm, config.cm_uf_per_cm2)?;
+        let (config, op) = reconfigure(&self.config, self.n as usize, mesh, conductivity)?;
         let substeps = gpu_substeps(&config, &op)?;
         self.spmv_bind = operator_bind(&self.gpu, &self.pipes.spmv_layout, &op)?;
         self.substeps = substeps;
