@@ -310,6 +310,22 @@ fn a_killed_node_restarted_rejoins_its_session() {
     assert!(second.wait().expect("exits").success());
 }
 
+/// Runs the command `make` builds until it no longer fails for want of a Zenoh node to
+/// connect to (a node just started needs a moment to listen), for up to 10 s.
+fn until_reachable(make: impl Fn() -> std::process::Command) -> std::process::Output {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let o = make().output().expect("runs");
+        if o.status.success() || !stderr_of(&o).contains("could not reach a Zenoh node") {
+            return o;
+        }
+        if Instant::now() > deadline {
+            return o;
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    }
+}
+
 /// Zenoh between two network namespaces, the link down for 15 s (past the 10 s lease, so
 /// the sessions close): the anatomy node in one namespace, readers in the other. A reader
 /// that stays up through the drop hears the node's status again once the link is back (its
@@ -347,7 +363,7 @@ fn zenoh_readers_recover_from_a_link_drop_and_latched_topics_still_arrive() {
         c.args(["--zenoh-connect", endpoint]);
         ns.wrap(1, &c)
     };
-    let before = echo("anatomy", "1").output().expect("echo runs");
+    let before = until_reachable(|| echo("anatomy", "1"));
     assert!(before.status.success(), "{}", stderr_of(&before));
     // A reader that stays through the drop; its lines arrive on a channel as they come.
     let mut status = echo("status", "1000000");
@@ -427,27 +443,8 @@ fn zenoh_acl_refuses_parameter_changes_from_the_network() {
             .args(["--zenoh-connect", endpoint]);
         c
     };
-    let read = client(
-        &[
-            "topic",
-            "echo",
-            "anatomy",
-            "--json",
-            "--count",
-            "1",
-            "--timeout-s",
-            "60",
-        ],
-        remote,
-    );
-    // The node needs a moment to listen; the first reads may find nothing there yet.
-    let mut read = ns.wrap(1, &read).output().expect("echo runs");
-    for _ in 0..20 {
-        if read.status.success() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(500));
-        let again = client(
+    let read = until_reachable(|| {
+        let c = client(
             &[
                 "topic",
                 "echo",
@@ -460,8 +457,8 @@ fn zenoh_acl_refuses_parameter_changes_from_the_network() {
             ],
             remote,
         );
-        read = ns.wrap(1, &again).output().expect("echo runs");
-    }
+        ns.wrap(1, &c)
+    });
     let set = |ns_i: usize, endpoint: &str, value: &str| {
         let c = client(
             &[

@@ -197,6 +197,11 @@ impl GpuSimulation {
             config.cm_uf_per_cm2,
         )?;
         let substeps = gpu_substeps(&config, &op)?;
+        if config.diffusion == DiffusionScheme::Implicit {
+            tracing::info!(
+                "implicit diffusion asked for: the GPU has no implicit solver, so {substeps} explicit substeps per step"
+            );
+        }
         let (keys, param_index) = classify_cells(mesh, config.stage);
         let model = DeviceModel::new(kind, &keys, config.dt_ms);
         let (groups, group_of_cell) = stimulus_groups(mesh.len(), &stimuli);
