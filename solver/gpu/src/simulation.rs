@@ -11,14 +11,17 @@ use wgpu::util::DeviceExt;
 
 use crate::device::GpuDevice;
 use crate::model::{
-    DeviceModel, ROW_ACT, ROW_DEPOL, ROW_DV, ROW_IKS, ROW_REP, ROW_V, ROW_V_LO, ROW_VMIN,
-    ROW_VPEAK, ROW_VPREV,
+    DeviceModel, FRAMEWORK_ROWS, ROW_ACT, ROW_DEPOL, ROW_DV, ROW_IKS, ROW_REP, ROW_V, ROW_V_LO,
+    ROW_VMIN, ROW_VPEAK, ROW_VPREV,
 };
 
-/// Threads per workgroup of the per-cell kernels (as `@workgroup_size` in the shaders).
+/// Threads per workgroup of the per-cell kernels (the shaders' `WORKGROUP`).
 const WORKGROUP: u32 = 64;
-/// Cells one workgroup of the lead-field product sums (`ECG_THREADS * ECG_CELLS_PER_THREAD`).
-const ECG_CELLS_PER_GROUP: u32 = 4096;
+/// Threads per workgroup of the lead-field product, and the cells each sums.
+const ECG_THREADS: u32 = 256;
+const ECG_CELLS_PER_THREAD: u32 = 16;
+/// Cells one workgroup of the lead-field product sums.
+const ECG_CELLS_PER_GROUP: u32 = ECG_THREADS * ECG_CELLS_PER_THREAD;
 /// Bytes between two steps' uniforms (the largest offset alignment any device asks for).
 const STEP_STRIDE: u64 = 256;
 /// Size of one step's uniform (`struct Step`).
@@ -253,7 +256,9 @@ impl GpuSimulation {
 
         // The shader: a header with this mesh's sizes, the kernels, the model.
         let mut header = format!(
-            "const NCELLS: u32 = {n}u;\nconst NC: u32 = {n}u;\nconst RPB: u32 = {rows_per_buffer}u;\n\
+            "const NCELLS: u32 = {n}u;\nconst RPB: u32 = {rows_per_buffer}u;\n\
+             const WORKGROUP: u32 = {WORKGROUP}u;\nconst ECG_THREADS: u32 = {ECG_THREADS}u;\n\
+             const ECG_CELLS_PER_THREAD: u32 = {ECG_CELLS_PER_THREAD}u;\n\
              const ROW_STRIDE: u32 = {}u;\nconst ECG_GROUPS: u32 = {ecg_groups}u;\n\
              const TABLE_ROWS: u32 = {t_rows}u;\nconst TABLE_COLS: u32 = {t_cols}u;\n\
              const TABLE_VMIN_MV: f32 = {t_vmin:?};\nconst TABLE_ROWS_PER_MV: f32 = {t_per_mv:?};\n\
@@ -274,11 +279,11 @@ impl GpuSimulation {
             s
         };
         header += &format!(
-            "fn ld(r: u32, c: u32) -> f32 {{\n let i = (r % RPB) * NC + c;\n switch r / RPB {{\n{}}}\n}}\n",
+            "fn ld(r: u32, c: u32) -> f32 {{\n let i = (r % RPB) * NCELLS + c;\n switch r / RPB {{\n{}}}\n}}\n",
             arms(&|b| format!("return f{b}[i];"))
         );
         header += &format!(
-            "fn st(r: u32, c: u32, x: f32) {{\n let i = (r % RPB) * NC + c;\n switch r / RPB {{\n{}}}\n}}\n",
+            "fn st(r: u32, c: u32, x: f32) {{\n let i = (r % RPB) * NCELLS + c;\n switch r / RPB {{\n{}}}\n}}\n",
             arms(&|b| format!("f{b}[i] = x;"))
         );
         header += &model.row_constants();
@@ -570,7 +575,8 @@ impl GpuSimulation {
     /// tracking rows once (an estimate of traffic, for bandwidth figures; neighbours' V in
     /// the sparse product are assumed cached).
     pub fn state_bytes_per_cell_step(&self) -> f64 {
-        let ode = 2.0 * 4.0 * f64::from(self.model.total_rows - 10 + 3) + 4.0;
+        // The model's rows, V (hi, lo) and the IKs multiplier, and the cell's info word.
+        let ode = 2.0 * 4.0 * f64::from(self.model.total_rows - FRAMEWORK_ROWS + 3) + 4.0;
         let per_substep = 4.0 * (2.0 + 1.0) + 4.0 * (1.0 + 2.0 + 2.0);
         let track = 4.0 * 2.0 * 4.0;
         ode + self.substeps as f64 * per_substep + track
@@ -641,27 +647,40 @@ impl GpuSimulation {
         Ok(bytemuck::pod_collect_to_vec(&bytes))
     }
 
-    /// The whole store on the host, from the device unless the host's copy is newer.
+    /// A copy of the device's whole store.
+    fn fetch_store(&self) -> Result<Vec<f32>, SolverError> {
+        let mut all = Vec::with_capacity(self.model.total_rows as usize * self.n as usize);
+        for buf in &self.fields {
+            let bytes = self.read_back(buf, 0, buf.size())?;
+            all.extend(bytemuck::pod_collect_to_vec::<u8, f32>(&bytes));
+        }
+        Ok(all)
+    }
+
+    /// The whole store on the host, to be changed there: from the device unless the host's
+    /// copy is already newer; uploaded again before the next step.
     fn download(&mut self) -> Result<&mut Vec<f32>, SolverError> {
         if self.host.is_none() {
-            let mut all = Vec::with_capacity(self.model.total_rows as usize * self.n as usize);
-            for buf in &self.fields {
-                let bytes = self.read_back(buf, 0, buf.size())?;
-                all.extend(bytemuck::pod_collect_to_vec::<u8, f32>(&bytes));
-            }
-            self.host = Some(all);
+            self.host = Some(self.fetch_store()?);
         }
         self.host
             .as_mut()
             .ok_or_else(|| SolverError::Device("field store missing".into()))
     }
 
-    /// Full state of cell `c` (V first), for inspection and tests.
+    /// Full state of cell `c` (V first), for inspection and tests. Reads the store without
+    /// taking it over, so the next step uploads nothing.
     pub fn cell_state(&mut self, c: usize, y: &mut [f64]) -> Result<(), SolverError> {
         let nu = self.n as usize;
-        let rows = self.model.rows.clone();
-        let host = self.download()?;
-        for (s, (r, comp)) in rows.iter().enumerate() {
+        let fetched;
+        let host = match &self.host {
+            Some(h) => h,
+            None => {
+                fetched = self.fetch_store()?;
+                &fetched
+            }
+        };
+        for (s, (r, comp)) in self.model.rows.iter().enumerate() {
             let hi = f64::from(host[*r as usize * nu + c]);
             let lo = if *comp {
                 f64::from(host[(*r as usize + 1) * nu + c])
@@ -687,7 +706,7 @@ impl GpuSimulation {
         host[ROW_V as usize * nu..(ROW_V as usize + 1) * nu].copy_from_slice(v_mv);
         host[ROW_V_LO as usize * nu..(ROW_V_LO as usize + 1) * nu].fill(0.0);
         self.upload_if_dirty()?;
-        self.write_steps(0, 1)?;
+        self.write_steps(0, 1);
         let mut enc = self
             .gpu
             .device
@@ -706,7 +725,7 @@ impl GpuSimulation {
 
     /// Fills the uniforms and stimulus amplitudes of the next `count` steps from step
     /// `first` on.
-    fn write_steps(&self, first: u64, count: u32) -> Result<(), SolverError> {
+    fn write_steps(&self, first: u64, count: u32) {
         let dt = self.config.dt_ms;
         let g = self.groups.len();
         let mut uniforms = vec![0u8; count as usize * STEP_STRIDE as usize];
@@ -732,19 +751,18 @@ impl GpuSimulation {
                 0,
             ];
             let at = k * STEP_STRIDE as usize;
-            uniforms[at..at + 32].copy_from_slice(bytemuck::cast_slice(&words));
+            uniforms[at..at + STEP_BYTES as usize].copy_from_slice(bytemuck::cast_slice(&words));
         }
         self.gpu.queue.write_buffer(&self.step_buf, 0, &uniforms);
         self.gpu
             .queue
             .write_buffer(&self.amps_buf, 0, bytemuck::cast_slice(&amps));
-        Ok(())
     }
 
     /// Runs `count` steps in one submission.
     fn run_steps(&mut self, count: u32) -> Result<(), SolverError> {
         self.upload_if_dirty()?;
-        self.write_steps(self.steps, count)?;
+        self.write_steps(self.steps, count);
         let (gx, gy) = self.dispatch;
         let mut enc = self
             .gpu
@@ -803,12 +821,13 @@ impl GpuSimulation {
         let limits = &self.gpu.limits;
         let row_bytes = nu as u64 * 4;
         let max_binding = binding_limit(limits, &self.options);
-        let per_chunk = (max_binding / row_bytes).min(rows as u64).max(1) as usize;
-        if (max_binding / row_bytes) == 0 {
+        let rows_fit = max_binding / row_bytes;
+        if rows_fit == 0 {
             return Err(SolverError::Device(format!(
                 "a lead-field row of {nu} cells exceeds the binding limit of {max_binding} bytes"
             )));
         }
+        let per_chunk = rows_fit.min(rows as u64).max(1) as usize;
         let ecg_groups = self.n.div_ceil(ECG_CELLS_PER_GROUP) as u64;
         let device = &self.gpu.device;
         let layout = &self.pipes.ecg_layout;
@@ -1037,13 +1056,20 @@ impl TissueSolver for GpuSimulation {
             return Ok(0);
         };
         let nu = self.n as usize;
-        let model = self.model.clone();
-        let param_index = self.param_index.clone();
-        let host = self.download()?;
+        self.download()?;
+        let Self {
+            host,
+            model,
+            param_index,
+            ..
+        } = self;
+        let host = host
+            .as_mut()
+            .ok_or_else(|| SolverError::Device("field store missing".into()))?;
         let mut count = 0;
         for (c, &p) in param_index.iter().enumerate() {
             if p as usize == idx {
-                write_cell(host, nu, &model, c, y);
+                write_cell(host, nu, model, c, y);
                 count += 1;
             }
         }

@@ -1,5 +1,6 @@
 // The time loop's kernels over the cell field store. The generated header before this file
-// declares the store (`ld`, `st`), its size (`NCELLS`, `NC`, `ROW_STRIDE`), the voltage
+// declares the store (`ld`, `st`), its size (`NCELLS`, also the length of a row; `ROW_STRIDE`), the workgroup
+// sizes (`WORKGROUP`, `ECG_THREADS`, `ECG_CELLS_PER_THREAD`), the voltage
 // table and parameter layout, and the model's state rows (`Y1`, `Y2`, ...); the model's
 // `cell_step` follows it.
 
@@ -127,7 +128,7 @@ fn rush_larsen(g: f32, inf: f32, tau_ms: f32, dt_ms: f32) -> f32 {
     return g + (inf - g) * one_minus_exp_neg(dt_ms / tau_ms);
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WORKGROUP)
 fn ode_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     C = cell_index(gid);
     if C >= NCELLS {
@@ -141,7 +142,7 @@ fn ode_main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 // -A V as sum_j a_ij (V_j - V_i) (rows of A sum to zero): differences of nearby potentials
 // are exact in f32, where a_ii V_i + sum a_ij V_j would cancel 85 mV terms.
-@compute @workgroup_size(64)
+@compute @workgroup_size(WORKGROUP)
 fn spmv_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     C = cell_index(gid);
     if C >= NCELLS {
@@ -204,7 +205,7 @@ fn track() {
     sety(R_VPREV, v);
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WORKGROUP)
 fn update_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     C = cell_index(gid);
     if C >= NCELLS {
@@ -216,13 +217,11 @@ fn update_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
 }
 
-// Lead-field product W V: each workgroup sums ECG_CELLS_PER_GROUP cells of one row into one
-// partial; the host adds the partials in f64, in a fixed order.
-const ECG_THREADS: u32 = 256u;
-const ECG_CELLS_PER_THREAD: u32 = 16u;
-var<workgroup> red: array<f32, 256>;
+// Lead-field product W V: each workgroup sums ECG_THREADS x ECG_CELLS_PER_THREAD cells of
+// one row into one partial; the host adds the partials in f64, in a fixed order.
+var<workgroup> red: array<f32, ECG_THREADS>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(ECG_THREADS)
 fn ecg_main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let row = wid.y;
     let base = wid.x * ECG_THREADS * ECG_CELLS_PER_THREAD;
