@@ -610,40 +610,7 @@ wait_for = "nobody"
 /// pipeline without an ecg node still ends in a diagnosis of every electrode set.
 #[test]
 fn solver_with_inline_ecg_feeds_the_diagnosis_without_vm_frames() {
-    let p = write_temp(
-        "inline.toml",
-        r#"[session]
-name = "inlinetest"
-timeout_s = 300.0
-
-[[node]]
-name = "anatomy"
-kind = "anatomy"
-[node.params]
-spacing_mm = 3.0
-
-[[node]]
-name = "electrodes"
-kind = "electrodes"
-[node.params]
-grid = "baseline"
-
-[[node]]
-name = "solver"
-kind = "solver"
-role = "task"
-[node.params]
-ecg = "inline"
-publish_vm = false
-wait_for = "diagnosis"
-bcl_ms = 500.0
-
-[[node]]
-name = "diagnosis"
-kind = "diagnosis"
-role = "task"
-"#,
-    );
+    let p = write_temp("inline.toml", &common::inline_ecg_launch("inlinetest", ""));
     let o = cardiotwin().arg("launch").arg(&p).output().expect("runs");
     let err = stderr_of(&o);
     assert!(o.status.success(), "{err}");

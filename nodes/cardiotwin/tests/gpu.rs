@@ -93,39 +93,9 @@ fn a_pipeline_runs_its_solver_on_the_gpu() {
         let p = common::write_temp(
             "gpu",
             &format!("{backend}.toml"),
-            &format!(
-                r#"[session]
-name = "gpu{backend}"
-timeout_s = 300.0
-
-[[node]]
-name = "anatomy"
-kind = "anatomy"
-[node.params]
-spacing_mm = 3.0
-
-[[node]]
-name = "electrodes"
-kind = "electrodes"
-[node.params]
-grid = "baseline"
-
-[[node]]
-name = "solver"
-kind = "solver"
-role = "task"
-[node.params]
-backend = "{backend}"
-ecg = "inline"
-publish_vm = false
-wait_for = "diagnosis"
-bcl_ms = 500.0
-
-[[node]]
-name = "diagnosis"
-kind = "diagnosis"
-role = "task"
-"#
+            &common::inline_ecg_launch(
+                &format!("gpu{backend}"),
+                &format!("backend = \"{backend}\""),
             ),
         );
         cardiotwin().arg("launch").arg(&p).output().expect("runs")

@@ -9,7 +9,6 @@ use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets
 use cardiotwin_node_diagnosis::RunTraces;
 use cardiotwin_node_ecg::EcgStream;
 use cardiotwin_node_solver::SolverRun;
-use cardiotwin_runtime::NodeError;
 use serde::{Deserialize, Serialize};
 
 use crate::SweepError;
@@ -177,6 +176,14 @@ pub trait JobWatch {
 
 impl JobWatch for () {}
 
+/// Turns a node's or the solver's error into this job's failure.
+fn failed<E: std::fmt::Display>(job: &Job) -> impl Fn(E) -> SweepError + '_ {
+    move |e| SweepError::Job {
+        job: job.id.clone(),
+        message: e.to_string(),
+    }
+}
+
 /// Runs a job; `cancel` stops it between frames (then the error is [`SweepError::Cancelled`]).
 pub fn run_job(
     job: &Job,
@@ -186,16 +193,9 @@ pub fn run_job(
     watch: &mut dyn JobWatch,
 ) -> Result<(JobResult, JobMessages), SweepError> {
     let started = Instant::now();
-    let fail = |e: NodeError| SweepError::Job {
-        job: job.id.clone(),
-        message: e.to_string(),
-    };
-    let sim_fail = |e: cardiotwin_solver::SolverError| SweepError::Job {
-        job: job.id.clone(),
-        message: e.to_string(),
-    };
     progress(0.0, "building the anatomy");
-    let heart = cardiotwin_node_anatomy::build_heart(&job.store("anatomy")?).map_err(fail)?;
+    let heart =
+        cardiotwin_node_anatomy::build_heart(&job.store("anatomy")?).map_err(failed(job))?;
     let anatomy = cardiotwin_node_anatomy::anatomy_msg(&heart);
     let electrodes = job.store("electrodes")?;
     let sets = cardiotwin_node_electrodes::electrode_sets(
@@ -203,13 +203,13 @@ pub fn run_job(
         &electrodes.string("grid"),
         &electrodes.string("transforms"),
     )
-    .map_err(fail)?;
+    .map_err(failed(job))?;
     watch.anatomy(&anatomy, &sets);
     progress(0.0, "pre-pacing the cells");
-    let mut run = SolverRun::new(&anatomy, &job.store("solver")?).map_err(fail)?;
+    let mut run = SolverRun::new(&anatomy, &job.store("solver")?).map_err(failed(job))?;
     progress(0.0, "building the lead fields");
     // The solver's own mesh: the lead fields are over the same cells.
-    let mut stream = EcgStream::new(&run.mesh, &sets, &job.store("ecg")?).map_err(fail)?;
+    let mut stream = EcgStream::new(&run.mesh, &sets, &job.store("ecg")?).map_err(failed(job))?;
     let cells = run.sim.len();
     let frames = run.frames();
     let steps_per_frame = run.steps_per_frame();
@@ -223,12 +223,12 @@ pub fn run_job(
             return Err(SweepError::Cancelled);
         }
         let t = k as f64 * run.interval_ms;
-        run.sim.advance_to(t).map_err(sim_fail)?;
-        run.sim.write_vm_mv(&mut vm).map_err(sim_fail)?;
+        run.sim.advance_to(t).map_err(failed(job))?;
+        run.sim.write_vm_mv(&mut vm).map_err(failed(job))?;
         watch.frame(t, run.beat_at(t), k == frames, &vm);
-        if let Some(block) = stream.push(t, &vm, k == frames).map_err(fail)? {
+        if let Some(block) = stream.push(t, &vm, k == frames).map_err(failed(job))? {
             sample_rate_hz = block.sample_rate_hz;
-            traces.add(&block).map_err(fail)?;
+            traces.add(&block).map_err(failed(job))?;
             messages.ecg.push(block);
         }
         if k % 20 == 0 {
@@ -245,11 +245,11 @@ pub fn run_job(
             ..Header::default()
         },
         beat: run.beat_at(run.total_ms),
-        activation_ms: run.sim.activation_times_ms().map_err(sim_fail)?.to_vec(),
+        activation_ms: run.sim.activation_times_ms().map_err(failed(job))?.to_vec(),
         repolarisation_ms: run
             .sim
             .repolarisation_times_ms()
-            .map_err(sim_fail)?
+            .map_err(failed(job))?
             .to_vec(),
     };
     watch.activation(&activation);
@@ -272,7 +272,7 @@ pub fn run_job(
     progress(1.0, "delineating");
     messages.diagnoses = traces
         .diagnose(sex, age, diagnosis.f64("beat_start_ms"), max_activation)
-        .map_err(fail)?;
+        .map_err(failed(job))?;
     let names: std::collections::BTreeMap<u32, &str> =
         sets.sets.iter().map(|s| (s.id, s.name.as_str())).collect();
     let geometry = HeartGeometry::of(&run.mesh, anatomy.myocardial_volume_ml);

@@ -7,7 +7,7 @@
 
 use std::time::Duration;
 
-use cardiotwin_ecg::{EcgScale, ElectrodeSet, LEADS, LeadFieldMatrix};
+use cardiotwin_ecg::{EcgScale, ElectrodeSet, LEADS, LeadFieldMatrix, TwelveLead};
 use cardiotwin_msgs::{Anatomy, EcgBlock, ElectrodeSets, Header, VmFrame};
 use cardiotwin_runtime::convert::mesh_from_anatomy;
 use cardiotwin_runtime::{
@@ -192,13 +192,14 @@ impl EcgStream {
         vm_mv: &[f32],
         last: bool,
     ) -> Result<Option<EcgBlock>, NodeError> {
-        let mut potentials = std::mem::take(&mut self.potentials);
-        let applied = self.matrix.apply(vm_mv, &mut potentials);
-        let out = applied
-            .map_err(|e| NodeError::Compute(e.to_string()))
-            .and_then(|()| self.push_potentials(t_ms, &potentials, last));
-        self.potentials = potentials;
-        out
+        self.matrix
+            .apply(vm_mv, &mut self.potentials)
+            .map_err(|e| NodeError::Compute(e.to_string()))?;
+        let leads = self
+            .matrix
+            .twelve_leads(&self.potentials)
+            .map_err(|e| NodeError::Compute(e.to_string()))?;
+        self.push_leads(t_ms, &leads, last)
     }
 
     /// As [`EcgStream::push`] for electrode potentials already formed (`W V`, one per row of
@@ -213,6 +214,16 @@ impl EcgStream {
             .matrix
             .twelve_leads(potentials)
             .map_err(|e| NodeError::Compute(e.to_string()))?;
+        self.push_leads(t_ms, &leads, last)
+    }
+
+    /// Buffers one sample of every lead of every set; a block when one is full or last.
+    fn push_leads(
+        &mut self,
+        t_ms: f64,
+        leads: &[TwelveLead],
+        last: bool,
+    ) -> Result<Option<EcgBlock>, NodeError> {
         if self.n == 0 {
             self.t0_ms = t_ms;
         }

@@ -215,6 +215,11 @@ fn stimuli(
         .collect())
 }
 
+/// A failure of the computation (the solver's, on whatever backend) as the node reports it.
+fn compute_error(e: impl std::fmt::Display) -> NodeError {
+    NodeError::Compute(e.to_string())
+}
+
 fn scaled(c: Conductivity, k: f64) -> Conductivity {
     Conductivity {
         fibre_s_per_m: c.fibre_s_per_m * k,
@@ -298,7 +303,7 @@ impl SolverRun {
                     reason: e.to_string(),
                 })?;
         let mut sim = cardiotwin_solver_gpu::tissue_solver(backend, &mesh, kind, config, stimuli)
-            .map_err(|e| NodeError::Compute(e.to_string()))?;
+            .map_err(compute_error)?;
         let prepace_beats = u32::try_from(p.i64("prepace_beats")).unwrap_or(0);
         if prepace_beats > 0 && kind != CellModelKind::MitchellSchaeffer {
             let path = prepace::cache_path(&p.string("prepace_cache"))?;
@@ -436,28 +441,26 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             return Ok(());
         }
         let t = k as f64 * interval_ms;
-        run.sim
-            .advance_to(t)
-            .map_err(|e| NodeError::Compute(e.to_string()))?;
+        run.sim.advance_to(t).map_err(compute_error)?;
         let beat = run.beat_at(t);
         if publish_vm {
             let mut read = Ok(());
             vm_pub.publish_vm_with(t, beat, k == frames, cells, &mut |out| {
                 read = run.sim.write_vm_mv(out);
             })?;
-            read.map_err(|e| NodeError::Compute(e.to_string()))?;
+            read.map_err(compute_error)?;
         }
         if let Some((stream, ecg_pub)) = inline.as_mut() {
             let block = if device_ecg {
                 run.sim
                     .lead_field_potentials(&mut potentials)
-                    .map_err(|e| NodeError::Compute(e.to_string()))?;
+                    .map_err(compute_error)?;
                 stream.push_potentials(t, &potentials, k == frames)?
             } else {
                 vm_scratch.resize(cells, 0.0);
                 run.sim
                     .write_vm_mv(&mut vm_scratch)
-                    .map_err(|e| NodeError::Compute(e.to_string()))?;
+                    .map_err(compute_error)?;
                 stream.push(t, &vm_scratch, k == frames)?
             };
             if let Some(mut block) = block {
@@ -477,12 +480,12 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
                 activation_ms: run
                     .sim
                     .activation_times_ms()
-                    .map_err(|e| NodeError::Compute(e.to_string()))?
+                    .map_err(compute_error)?
                     .to_vec(),
                 repolarisation_ms: run
                     .sim
                     .repolarisation_times_ms()
-                    .map_err(|e| NodeError::Compute(e.to_string()))?
+                    .map_err(compute_error)?
                     .to_vec(),
             };
             act_pub.publish(&mut m)?;

@@ -258,20 +258,24 @@ impl Netns {
     /// messages queue and arrive late.
     pub fn throttle(&self, rate: &str) {
         for i in 0..2 {
-            let ok = std::process::Command::new("ip")
-                .args([
-                    "netns",
-                    "exec",
-                    &self.names[i],
-                    "tc",
-                    "qdisc",
-                    "replace",
-                    "dev",
-                ])
-                .args([&self.links[i], "root", "tbf", "rate", rate])
-                .args(["burst", "16kbit", "latency", "10s"])
-                .status()
-                .is_ok_and(|s| s.success());
+            let ok = ip(&[
+                "netns",
+                "exec",
+                &self.names[i],
+                "tc",
+                "qdisc",
+                "replace",
+                "dev",
+                &self.links[i],
+                "root",
+                "tbf",
+                "rate",
+                rate,
+                "burst",
+                "16kbit",
+                "latency",
+                "10s",
+            ]);
             assert!(ok, "tc tbf on {}", self.links[i]);
         }
     }
@@ -299,4 +303,44 @@ impl Drop for Netns {
                 .status();
         }
     }
+}
+
+/// A launch file for the smallest pipeline with the solver's ECG computed inline (no ecg
+/// node, no Vm frames): anatomy at 3 mm, the baseline electrodes, the solver and the
+/// diagnosis. `solver_params` are extra `key = value` lines for the solver.
+pub fn inline_ecg_launch(session: &str, solver_params: &str) -> String {
+    format!(
+        r#"[session]
+name = "{session}"
+timeout_s = 300.0
+
+[[node]]
+name = "anatomy"
+kind = "anatomy"
+[node.params]
+spacing_mm = 3.0
+
+[[node]]
+name = "electrodes"
+kind = "electrodes"
+[node.params]
+grid = "baseline"
+
+[[node]]
+name = "solver"
+kind = "solver"
+role = "task"
+[node.params]
+ecg = "inline"
+publish_vm = false
+wait_for = "diagnosis"
+bcl_ms = 500.0
+{solver_params}
+
+[[node]]
+name = "diagnosis"
+kind = "diagnosis"
+role = "task"
+"#
+    )
 }
