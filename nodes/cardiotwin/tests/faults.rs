@@ -2,14 +2,15 @@
 //! middle of a run. The launcher reports which node died and how, stops the others, and fails
 //! the session; the recorder's bag is complete when another node died (it was stopped with
 //! SIGTERM and finished it), and readable and repairable when the recorder itself was killed.
+//! A reader paused past Zenoh's block timeout loses nothing.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
 use common::{
-    assert_sigkilled, cardiotwin, launch_outcome, repo_root, sigkill, spawn_logged, started_pid,
-    stderr_of, temp_dir, write_temp,
+    assert_sigkilled, cardiotwin, launch_outcome, repo_root, sigkill, signal, spawn_logged,
+    started_pid, stderr_of, temp_dir, write_temp,
 };
 
 /// The pipeline at 4 mm with Mitchell-Schaeffer cells and enough beats to be killed mid-run.
@@ -502,5 +503,126 @@ fn zenoh_acl_refuses_parameter_changes_from_the_network() {
         applied.len(),
         1,
         "only the host's change reached the node: {applied:#?}"
+    );
+}
+
+/// The ECG node over Zenoh stopped with SIGSTOP for 8 s in the middle of a run (a reader
+/// starved of CPU on a busy machine; longer than Zenoh's default 5 s block timeout, after
+/// which the solver's blocked put would close the link and drop every frame queued for it).
+/// The solver waits for it, and after SIGCONT every frame arrives: the session succeeds and
+/// the ECG node streamed all 601 frames.
+#[test]
+fn a_zenoh_reader_paused_mid_run_loses_no_frame() {
+    use zenoh::Wait;
+    let session = format!("paused{}", std::process::id());
+    let endpoint = format!("tcp/127.0.0.1:{}", common::free_port());
+    let file = write_temp(
+        "faults",
+        "paused.toml",
+        &format!(
+            r#"[session]
+name = "{session}"
+transport = "zenoh"
+shutdown_grace_s = 5.0
+timeout_s = 240.0
+
+[zenoh]
+listen = ["tcp/127.0.0.1:0"]
+connect = ["{endpoint}"]
+
+[[node]]
+name = "anatomy"
+kind = "anatomy"
+role = "service"
+zenoh_listen = ["{endpoint}"]
+zenoh_connect = []
+[node.params]
+subject = "female"
+spacing_mm = 2.0
+
+[[node]]
+name = "electrodes"
+kind = "electrodes"
+role = "service"
+
+[[node]]
+name = "solver"
+kind = "solver"
+role = "task"
+[node.params]
+model = "ms"
+beats = 1
+bcl_ms = 600.0
+wait_for = "ecg,diagnosis"
+
+[[node]]
+name = "ecg"
+kind = "ecg"
+role = "task"
+
+[[node]]
+name = "diagnosis"
+kind = "diagnosis"
+role = "task"
+"#
+        ),
+    );
+    let mut launch = cardiotwin();
+    launch
+        .current_dir(repo_root())
+        .arg("launch")
+        .arg(&file)
+        .arg("--json");
+    let (child, rx) = spawn_logged(launch);
+    let mut config = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"client\"".to_string()),
+        ("connect/endpoints", format!("[\"{endpoint}\"]")),
+        ("listen/endpoints", "[]".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+    ] {
+        config.insert_json5(k, &v).expect("config");
+    }
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let client = loop {
+        match zenoh::open(config.clone()).wait() {
+            Ok(s) => break s,
+            Err(e) => {
+                assert!(Instant::now() < deadline, "could not reach {endpoint}: {e}");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+    };
+    // The pause comes once ECG is flowing, so the solver is mid-run.
+    let blocks = client
+        .declare_subscriber(format!("cardiotwin/{session}/ecg"))
+        .wait()
+        .expect("ECG subscriber");
+    let mut log = Vec::new();
+    let mut pid = None;
+    let mut flowing = false;
+    while !(flowing && pid.is_some()) {
+        assert!(
+            Instant::now() < deadline,
+            "the run never got going: {log:#?}"
+        );
+        flowing |= matches!(blocks.recv_timeout(Duration::from_millis(20)), Ok(Some(_)));
+        while let Ok(l) = rx.try_recv() {
+            pid = pid.or(started_pid(&l, "ecg"));
+            log.push(l);
+        }
+    }
+    let pid = pid.expect("the ECG node's pid");
+    signal(pid, "STOP");
+    std::thread::sleep(Duration::from_secs(8));
+    signal(pid, "CONT");
+    drop(blocks);
+    let (code, report) = launch_outcome(child, rx, &mut log);
+    let _ = client.close().wait();
+    assert_eq!(code, Some(0), "the session succeeds: {report}\n{log:#?}");
+    assert!(
+        log.iter()
+            .any(|l| l.contains("[ecg]") && l.contains("last frame") && l.contains("frames=601")),
+        "the ECG node streamed every frame: {log:#?}"
     );
 }

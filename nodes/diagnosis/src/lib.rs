@@ -7,7 +7,9 @@ use std::time::Duration;
 
 use cardiotwin_clinical::{Ecg, Lead, Sex};
 use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, Header, LeadMeasurement};
-use cardiotwin_runtime::{AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec};
+use cardiotwin_runtime::{
+    AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, StreamWatch,
+};
 
 pub const KIND: &str = "diagnosis";
 
@@ -212,6 +214,11 @@ fn serde_json_name<T: serde::Serialize>(v: &T) -> String {
 pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let mut anatomy_sub = ctx.bus.subscriber::<Anatomy>()?;
     let mut ecg_sub = ctx.bus.subscriber::<EcgBlock>()?;
+    let mut watch = StreamWatch::new(
+        &ctx.bus,
+        <EcgBlock as cardiotwin_msgs::Message>::TOPIC,
+        &["ecg"],
+    )?;
     let mut act_sub = ctx.bus.subscriber::<ActivationMap>()?;
     let mut out = ctx.bus.publisher::<Diagnosis>()?;
     let Some(anatomy) = ctx.wait_latched(&mut anatomy_sub)? else {
@@ -240,9 +247,11 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             max_activation = max_activation_ms(&a);
         }
         let Some(block) = ecg_sub.recv(Duration::from_millis(200))? else {
+            watch.check_idle()?;
             ctx.tick(NodeProgress::default, Duration::from_secs(1))?;
             continue;
         };
+        watch.observe(&block.header)?;
         traces.add(&block)?;
         if block.final_block {
             let mut stemi = 0;

@@ -12,6 +12,7 @@ use cardiotwin_msgs::{Anatomy, EcgBlock, ElectrodeSets, Header, VmFrame};
 use cardiotwin_runtime::convert::mesh_from_anatomy;
 use cardiotwin_runtime::{
     AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, ParamStore, Publisher,
+    StreamWatch,
 };
 use cardiotwin_solver::{Conductivity, VoxelMesh};
 
@@ -282,6 +283,11 @@ pub fn stream_for_session(
 
 pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let mut vm_sub = ctx.bus.subscriber::<VmFrame>()?;
+    let mut watch = StreamWatch::new(
+        &ctx.bus,
+        <VmFrame as cardiotwin_msgs::Message>::TOPIC,
+        &["solver"],
+    )?;
     let Some((mut stream, mut ecg_pub)) = stream_for_session(ctx)? else {
         return Ok(());
     };
@@ -296,12 +302,15 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     while !ctx.should_stop() {
         let got = vm_sub.recv_vm_with(Duration::from_millis(200), &mut |frame| {
             let r = stream.push(frame.header.sim_time_ms, &frame.vm_mv(), frame.final_frame);
-            (r, frame.header.sim_time_ms, frame.final_frame)
+            (r, frame.header.clone(), frame.final_frame)
         })?;
-        let Some((block, t_ms, last)) = got else {
+        let Some((block, header, last)) = got else {
+            watch.check_idle()?;
             ctx.tick(NodeProgress::default, Duration::from_secs(1))?;
             continue;
         };
+        watch.observe(&header)?;
+        let t_ms = header.sim_time_ms;
         if let Some(mut b) = block? {
             ecg_pub.publish(&mut b)?;
         }

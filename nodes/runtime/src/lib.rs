@@ -6,6 +6,7 @@ pub mod convert;
 pub mod node;
 pub mod param_client;
 pub mod params;
+pub mod stream;
 
 pub use bus::{Bus, BusError, Publisher, Subscriber, TransportKind, ZenohConfig, ZenohMode};
 pub use node::{
@@ -14,3 +15,4 @@ pub use node::{
 };
 pub use param_client::ParamClient;
 pub use params::{AppliesAt, ParamError, ParamKind, ParamSpec, ParamStore, TypedValue};
+pub use stream::{StreamLoss, StreamWatch};

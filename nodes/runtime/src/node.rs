@@ -334,6 +334,8 @@ pub enum NodeError {
     Input { what: String, reason: String },
     #[error("{0}")]
     Compute(String),
+    #[error(transparent)]
+    Lost(#[from] crate::stream::StreamLoss),
 }
 
 impl NodeContext {

@@ -159,11 +159,16 @@ pub fn started_pid(line: &str, node: &str) -> Option<i32> {
 
 /// Sends SIGKILL to `pid`.
 pub fn sigkill(pid: i32) {
+    signal(pid, "KILL");
+}
+
+/// Sends the signal `name` (`KILL`, `STOP`, `CONT`, ...) to `pid`.
+pub fn signal(pid: i32, name: &str) {
     let status = Command::new("kill")
-        .args(["-KILL", &pid.to_string()])
+        .args([&format!("-{name}"), &pid.to_string()])
         .status()
         .expect("kill runs");
-    assert!(status.success(), "kill -KILL {pid}");
+    assert!(status.success(), "kill -{name} {pid}");
 }
 
 /// Waits for a `launch --json` started with [`spawn_logged`] to exit: its exit code and JSON

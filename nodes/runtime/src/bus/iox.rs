@@ -8,7 +8,9 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
-use super::{BusError, RawPublisher, RawSubscriber, TopicSpec, Transport, TransportKind};
+use super::{
+    BusError, RawPublisher, RawSubscriber, STUCK_SUBSCRIBER, TopicSpec, Transport, TransportKind,
+};
 
 type Svc = ipc_threadsafe::Service;
 type PubSub = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ()>;
@@ -151,10 +153,6 @@ impl Transport for IceoryxTransport {
         }))
     }
 }
-
-/// How long a lossless publisher waits for a subscriber that stopped reading before it
-/// reports the subscriber as stuck rather than hang.
-pub const STUCK_SUBSCRIBER: Duration = Duration::from_secs(60);
 
 /// A full subscriber queue on a lossless topic: yield the core (the reader may share it),
 /// then sleep briefly; give up with an error after [`STUCK_SUBSCRIBER`].

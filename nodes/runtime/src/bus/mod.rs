@@ -80,6 +80,12 @@ impl std::str::FromStr for TransportKind {
     }
 }
 
+/// How long a lossless publisher waits for a subscriber that stopped reading before it
+/// gives up on it rather than hang (both transports: iceoryx2's backpressure handler fails the
+/// send, Zenoh closes the link to that peer). Long enough for a reader starved of CPU on a
+/// busy machine; Zenoh's own default of 5 s is not.
+pub const STUCK_SUBSCRIBER: Duration = Duration::from_secs(60);
+
 /// How a topic behaves, from the message type's QoS and size.
 #[derive(Debug, Clone)]
 pub struct TopicSpec {

@@ -1,6 +1,7 @@
 //! Zenoh between hosts. Zenoh's defaults listen on every interface and scout by multicast, so
 //! this transport always sets both explicitly; lossless topics use blocking congestion control
-//! (Zenoh drops under load by default), and latched topics are served to late joiners by a
+//! (Zenoh drops under load by default) and wait as long as iceoryx2's for a slow reader
+//! before giving up on it, and latched topics are served to late joiners by a
 //! queryable that answers with the last payload.
 
 use std::path::PathBuf;
@@ -12,7 +13,9 @@ use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
-use super::{BusError, RawPublisher, RawSubscriber, TopicSpec, Transport, TransportKind};
+use super::{
+    BusError, RawPublisher, RawSubscriber, STUCK_SUBSCRIBER, TopicSpec, Transport, TransportKind,
+};
 
 fn err(op: &'static str, topic: &str, e: impl std::fmt::Display) -> BusError {
     BusError::Zenoh {
@@ -114,6 +117,13 @@ impl ZenohConfig {
             ("connect/endpoints", json(&self.connect)),
             ("scouting/multicast/enabled", "false".to_string()),
             ("scouting/gossip/enabled", self.gossip.to_string()),
+            // A blocked lossless put closes the whole link to the slow peer after this
+            // (Zenoh's default is 5 s), and every message queued for it is lost: a reader
+            // starved of CPU for a few seconds would silently miss the rest of a run.
+            (
+                "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                STUCK_SUBSCRIBER.as_micros().to_string(),
+            ),
         ];
         for (key, value) in entries {
             // A config file's endpoints stand unless the launch file names some.
@@ -132,7 +142,12 @@ impl ZenohConfig {
 #[derive(Clone)]
 pub struct ZenohTransport {
     session: zenoh::Session,
+    /// Answers other processes' flush queries (see [`Transport::close`] below).
+    _flush: Arc<zenoh::query::Queryable<()>>,
 }
+
+/// Where every process answers flush queries: `cardiotwin/_flush/<zid>`.
+const FLUSH_PREFIX: &str = "cardiotwin/_flush";
 
 impl std::fmt::Debug for ZenohTransport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -145,7 +160,21 @@ impl ZenohTransport {
         let session = zenoh::open(config.to_zenoh()?).wait().map_err(|e| {
             BusError::ZenohConfig(format!("opening a session with {config:?}: {e}"))
         })?;
-        Ok(Self { session })
+        let key = format!("{FLUSH_PREFIX}/{}", session.zid());
+        let flush = session
+            .declare_queryable(key.clone())
+            .callback(|query| {
+                let key = query.key_expr().clone();
+                if let Err(e) = query.reply(key, Vec::<u8>::new()).wait() {
+                    tracing::debug!("flush reply failed: {e}");
+                }
+            })
+            .wait()
+            .map_err(|e| err("declare queryable", &key, e))?;
+        Ok(Self {
+            session,
+            _flush: Arc::new(flush),
+        })
     }
 
     pub fn session(&self) -> &zenoh::Session {
@@ -228,9 +257,40 @@ impl Transport for ZenohTransport {
         }))
     }
 
+    /// A session that closes while its last messages are still queued for a slow reader (in
+    /// its transmit queue or the socket buffers, megabytes on loopback) loses them: Zenoh
+    /// gives the queue a few seconds at most, and a socket closed with unread input is reset,
+    /// which discards what the reader's kernel still held. So before closing, a flush query
+    /// goes to every other cardiotwin process; it travels each link behind the data sent
+    /// before it, and a reader answers only once its receive path has taken all of that, so
+    /// when every answer is in (or after [`STUCK_SUBSCRIBER`]) nothing is left in flight.
     fn close(&self) -> Result<(), BusError> {
-        // Closing sends what the transmit queues still hold before the links go down; a
-        // process that just exits could lose its last messages.
+        let started = std::time::Instant::now();
+        let key = format!("{FLUSH_PREFIX}/*");
+        match self
+            .session
+            .get(key.clone())
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .congestion_control(CongestionControl::Block)
+            .priority(zenoh::qos::Priority::DEFAULT)
+            .allowed_destination(zenoh::sample::Locality::Remote)
+            .timeout(STUCK_SUBSCRIBER)
+            .wait()
+        {
+            Ok(replies) => {
+                let mut answered = 0usize;
+                while let Ok(reply) = replies.recv() {
+                    answered += usize::from(reply.result().is_ok());
+                }
+                tracing::debug!(
+                    answered,
+                    "flushed in {:.3} s",
+                    started.elapsed().as_secs_f64()
+                );
+            }
+            Err(e) => tracing::warn!("flush before close: {e}"),
+        }
         self.session
             .close()
             .wait()
