@@ -246,15 +246,6 @@ fn distributed_launch_serves_an_outside_zenoh_client() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("launch starts");
-    let mut config = zenoh::Config::default();
-    for (k, v) in [
-        ("mode", "\"client\""),
-        ("connect/endpoints", "[\"tcp/127.0.0.1:7447\"]"),
-        ("listen/endpoints", "[]"),
-        ("scouting/multicast/enabled", "false"),
-    ] {
-        config.insert_json5(k, v).expect("config");
-    }
     let stderr = child.stderr.take().expect("stderr");
     let log = std::thread::spawn(move || {
         let mut s = String::new();
@@ -263,15 +254,7 @@ fn distributed_launch_serves_an_outside_zenoh_client() {
     });
     // Generous: CI machines are slow and busy; the run takes about 10 s on an idle 2-core one.
     let deadline = Instant::now() + Duration::from_secs(120);
-    let session = loop {
-        match zenoh::open(config.clone()).wait() {
-            Ok(s) => break s,
-            Err(e) => {
-                assert!(Instant::now() < deadline, "could not reach 7447: {e}");
-                std::thread::sleep(Duration::from_millis(100));
-            }
-        }
-    };
+    let session = common::zenoh_client("tcp/127.0.0.1:7447", deadline);
     let sub = session
         .declare_subscriber("cardiotwin/**")
         .wait()

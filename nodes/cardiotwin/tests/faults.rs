@@ -574,25 +574,8 @@ role = "task"
         .arg(&file)
         .arg("--json");
     let (child, rx) = spawn_logged(launch);
-    let mut config = zenoh::Config::default();
-    for (k, v) in [
-        ("mode", "\"client\"".to_string()),
-        ("connect/endpoints", format!("[\"{endpoint}\"]")),
-        ("listen/endpoints", "[]".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-    ] {
-        config.insert_json5(k, &v).expect("config");
-    }
     let deadline = Instant::now() + Duration::from_secs(120);
-    let client = loop {
-        match zenoh::open(config.clone()).wait() {
-            Ok(s) => break s,
-            Err(e) => {
-                assert!(Instant::now() < deadline, "could not reach {endpoint}: {e}");
-                std::thread::sleep(Duration::from_millis(100));
-            }
-        }
-    };
+    let client = common::zenoh_client(&endpoint, deadline);
     // The pause comes once ECG is flowing, so the solver is mid-run.
     let blocks = client
         .declare_subscriber(format!("cardiotwin/{session}/ecg"))

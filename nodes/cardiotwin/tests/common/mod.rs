@@ -349,3 +349,30 @@ role = "task"
 "#
     )
 }
+
+/// An outside Zenoh client (not a cardiotwin node) of the session whose meeting point listens
+/// on `endpoint`, retried until `deadline` while the launched node starts listening.
+pub fn zenoh_client(endpoint: &str, deadline: std::time::Instant) -> zenoh::Session {
+    use zenoh::Wait;
+    let mut config = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"client\"".to_string()),
+        ("connect/endpoints", format!("[\"{endpoint}\"]")),
+        ("listen/endpoints", "[]".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+    ] {
+        config.insert_json5(k, &v).expect("config");
+    }
+    loop {
+        match zenoh::open(config.clone()).wait() {
+            Ok(s) => return s,
+            Err(e) => {
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "could not reach {endpoint}: {e}"
+                );
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            }
+        }
+    }
+}
