@@ -13,22 +13,47 @@ use common::{
     started_pid, stderr_of, temp_dir, write_temp,
 };
 
-/// The pipeline at 4 mm with Mitchell-Schaeffer cells and enough beats to be killed mid-run.
-fn launch_file(session: &str, bag: &str) -> String {
+/// The streaming pipeline with Mitchell-Schaeffer cells (female heart at `spacing_mm`,
+/// `beats` beats). On iceoryx2 with a recorder writing `bag`; or, given a Zenoh endpoint, on
+/// Zenoh with the anatomy node listening there as the meeting point, and no recorder.
+fn launch_file(
+    session: &str,
+    spacing_mm: f64,
+    beats: u32,
+    bag: Option<&str>,
+    zenoh_meeting: Option<&str>,
+) -> String {
+    let (transport, zenoh, anatomy_endpoints) = match zenoh_meeting {
+        Some(e) => (
+            "zenoh",
+            format!("\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\nconnect = [\"{e}\"]\n"),
+            format!("zenoh_listen = [\"{e}\"]\nzenoh_connect = []\n"),
+        ),
+        None => ("iceoryx2", String::new(), String::new()),
+    };
+    let (wait_for, recorder) = match bag {
+        Some(b) => (
+            "ecg,diagnosis,recorder",
+            format!(
+                "\n[[node]]\nname = \"recorder\"\nkind = \"recorder\"\nrole = \"service\"\n[node.params]\nbag = \"{b}\"\n"
+            ),
+        ),
+        None => ("ecg,diagnosis", String::new()),
+    };
     format!(
         r#"[session]
 name = "{session}"
-transport = "iceoryx2"
+transport = "{transport}"
 shutdown_grace_s = 5.0
-timeout_s = 120.0
-
+timeout_s = 240.0
+{zenoh}
 [[node]]
 name = "anatomy"
 kind = "anatomy"
 role = "service"
-[node.params]
+{anatomy_endpoints}[node.params]
 subject = "female"
-spacing_mm = 4.0
+spacing_mm = {spacing_mm:.1}
 
 [[node]]
 name = "electrodes"
@@ -41,9 +66,9 @@ kind = "solver"
 role = "task"
 [node.params]
 model = "ms"
-beats = 40
+beats = {beats}
 bcl_ms = 600.0
-wait_for = "ecg,diagnosis,recorder"
+wait_for = "{wait_for}"
 
 [[node]]
 name = "ecg"
@@ -54,14 +79,7 @@ role = "task"
 name = "diagnosis"
 kind = "diagnosis"
 role = "task"
-
-[[node]]
-name = "recorder"
-kind = "recorder"
-role = "service"
-[node.params]
-bag = "{bag}"
-"#
+{recorder}"#
     )
 }
 
@@ -89,7 +107,7 @@ fn kill_mid_run(victim: &str) {
     let file = write_temp(
         "faults",
         &format!("{victim}.toml"),
-        &launch_file(&session, &bag.display().to_string()),
+        &launch_file(&session, 4.0, 40, Some(&bag.display().to_string()), None),
     );
     // A subscriber of the session's ECG: the fault comes once ECG has reached it.
     let transport = std::sync::Arc::new(
@@ -519,53 +537,7 @@ fn a_zenoh_reader_paused_mid_run_loses_no_frame() {
     let file = write_temp(
         "faults",
         "paused.toml",
-        &format!(
-            r#"[session]
-name = "{session}"
-transport = "zenoh"
-shutdown_grace_s = 5.0
-timeout_s = 240.0
-
-[zenoh]
-listen = ["tcp/127.0.0.1:0"]
-connect = ["{endpoint}"]
-
-[[node]]
-name = "anatomy"
-kind = "anatomy"
-role = "service"
-zenoh_listen = ["{endpoint}"]
-zenoh_connect = []
-[node.params]
-subject = "female"
-spacing_mm = 2.0
-
-[[node]]
-name = "electrodes"
-kind = "electrodes"
-role = "service"
-
-[[node]]
-name = "solver"
-kind = "solver"
-role = "task"
-[node.params]
-model = "ms"
-beats = 1
-bcl_ms = 600.0
-wait_for = "ecg,diagnosis"
-
-[[node]]
-name = "ecg"
-kind = "ecg"
-role = "task"
-
-[[node]]
-name = "diagnosis"
-kind = "diagnosis"
-role = "task"
-"#
-        ),
+        &launch_file(&session, 2.0, 1, None, Some(&endpoint)),
     );
     let mut launch = cardiotwin();
     launch
