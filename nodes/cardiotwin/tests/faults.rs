@@ -534,10 +534,21 @@ fn a_zenoh_reader_paused_mid_run_loses_no_frame() {
     use zenoh::Wait;
     let session = format!("paused{}", std::process::id());
     let endpoint = format!("tcp/127.0.0.1:{}", common::free_port());
+    // SIGSTOP freezes the whole process, its Zenoh keep-alives too, so on a busy machine the
+    // peers' 10 s lease could run out soon after the 8 s pause and close the links for that
+    // reason instead. A 30 s lease keeps this test about the blocked put.
+    write_temp(
+        "faults",
+        "paused-zenoh.json5",
+        "{ transport: { link: { tx: { lease: 30000 } } } }\n",
+    );
     let file = write_temp(
         "faults",
         "paused.toml",
-        &launch_file(&session, 2.0, 1, None, Some(&endpoint)),
+        &launch_file(&session, 2.0, 1, None, Some(&endpoint)).replace(
+            "[zenoh]\n",
+            "[zenoh]\nconfig_file = \"paused-zenoh.json5\"\n",
+        ),
     );
     let mut launch = cardiotwin();
     launch

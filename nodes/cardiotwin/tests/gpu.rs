@@ -4,24 +4,8 @@
 
 mod common;
 
+use cardiotwin_solver_gpu::have_gpu_for_tests;
 use common::{cardiotwin, stderr_of};
-
-fn have_gpu() -> bool {
-    match cardiotwin_solver_gpu::adapter_summary() {
-        Ok(a) => {
-            eprintln!("GPU adapter: {a}");
-            true
-        }
-        Err(e) => {
-            assert!(
-                std::env::var("CARDIOTWIN_REQUIRE_GPU").as_deref() != Ok("1"),
-                "CARDIOTWIN_REQUIRE_GPU=1 but {e}"
-            );
-            eprintln!("skipped: {e}");
-            false
-        }
-    }
-}
 
 fn niederer(backend: &str) -> serde_json::Value {
     let o = cardiotwin()
@@ -38,7 +22,7 @@ fn niederer(backend: &str) -> serde_json::Value {
 /// device.
 #[test]
 fn niederer_on_the_gpu_matches_the_cpu() {
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let gpu = niederer("gpu");
@@ -107,7 +91,7 @@ fn a_pipeline_runs_its_solver_on_the_gpu() {
         "{}",
         stderr_of(&o)
     );
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let o = launch("gpu");
@@ -154,7 +138,7 @@ fn ventricle_bench_reports_throughput_on_both_backends() {
         assert!(cpu[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {cpu}");
     }
     assert!(cpu["state_gb_per_s"].is_null());
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let gpu = ventricle("gpu");

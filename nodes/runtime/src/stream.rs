@@ -2,7 +2,8 @@
 //! diagnosis) checks so that a lost message fails the run loudly instead of leaving a hole in
 //! an ECG or a node waiting for a final message that will never come. Publishers number their
 //! messages (`Header::sequence`), so a gap shows; and a publisher reports `done` on the status
-//! topic once it sent its last message, so a lost tail shows too.
+//! topic once it sent its last message (or, on Zenoh, its liveliness token goes when it
+//! leaves), so a lost tail shows too.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
@@ -12,8 +13,8 @@ use cardiotwin_msgs::{Header, NodeStatus};
 use crate::bus::{Bus, BusError, NodeWatch, Subscriber};
 use crate::node::NodeState;
 
-/// How long a reader waits for the next message after its publisher reported done before it
-/// calls the rest of the stream lost. Queued messages keep arriving while it waits, so this
+/// How long a reader waits for the next message after its publisher ended (reported done or
+/// failed, or left the network) before it calls the rest of the stream lost. Queued messages keep arriving while it waits, so this
 /// only needs to cover a pause in delivery, not the whole backlog.
 pub const FINAL_MESSAGE_GRACE: Duration = Duration::from_secs(15);
 

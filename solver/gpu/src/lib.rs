@@ -40,3 +40,24 @@ pub fn tissue_solver(
         BackendKind::Gpu => Box::new(GpuSimulation::new(mesh, model, config, stimuli)?),
     })
 }
+
+/// Whether a test suite can run its GPU checks here: true with an adapter (named on stderr);
+/// false, with the reason on stderr, where there is none, so that a machine without a GPU
+/// skips them. Panics instead where `CARDIOTWIN_REQUIRE_GPU=1` (CI, which installs Mesa's
+/// software driver): there a missing adapter is a broken setup, not a reason to skip.
+pub fn have_gpu_for_tests() -> bool {
+    match adapter_summary() {
+        Ok(a) => {
+            eprintln!("GPU adapter: {a}");
+            true
+        }
+        Err(e) => {
+            assert!(
+                std::env::var("CARDIOTWIN_REQUIRE_GPU").as_deref() != Ok("1"),
+                "CARDIOTWIN_REQUIRE_GPU=1 but {e}"
+            );
+            eprintln!("skipped: {e}");
+            false
+        }
+    }
+}

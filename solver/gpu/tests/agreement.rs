@@ -6,26 +6,7 @@ use cardiotwin_solver::{
     CellModelKind, CellType, DiffusionScheme, MonodomainConfig, Simulation, Stimulus, TissueSolver,
     VoxelMesh,
 };
-use cardiotwin_solver_gpu::{GpuOptions, GpuSimulation, adapter_summary};
-
-/// Whether to run: true with an adapter; without one, a failure where the environment
-/// requires a GPU, a skip message elsewhere.
-fn have_gpu() -> bool {
-    match adapter_summary() {
-        Ok(a) => {
-            eprintln!("GPU adapter: {a}");
-            true
-        }
-        Err(e) => {
-            assert!(
-                std::env::var("CARDIOTWIN_REQUIRE_GPU").as_deref() != Ok("1"),
-                "CARDIOTWIN_REQUIRE_GPU=1 but {e}"
-            );
-            eprintln!("skipped: {e}");
-            false
-        }
-    }
-}
+use cardiotwin_solver_gpu::{GpuOptions, GpuSimulation, have_gpu_for_tests};
 
 /// A slab stimulated at its x = 0 end, every cell of `cell_type`.
 fn slab(dims: [u32; 3], dx: f64, cell_type: CellType) -> (VoxelMesh, Vec<Stimulus>) {
@@ -63,7 +44,7 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
 /// 200 mV/ms and 1e-3 ms of timing is 0.2 mV.
 #[test]
 fn mitchell_schaeffer_matches_the_cpu() {
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let (mesh, stim) = slab([40, 6, 2], 0.1, CellType::Epi);
@@ -178,7 +159,7 @@ fn assert_agrees(name: &str, c: &Comparison) {
 
 #[test]
 fn ten_tusscher_matches_the_cpu() {
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let c = compare(CellModelKind::TenTusscher2006, 400.0, GpuOptions::default());
@@ -192,7 +173,7 @@ fn ten_tusscher_matches_the_cpu() {
 /// storage keeps it to 1e-9.
 #[test]
 fn torord_matches_the_cpu_and_needs_compensated_concentrations() {
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let c = compare(CellModelKind::ToRORd, 400.0, GpuOptions::default());
@@ -222,7 +203,7 @@ fn torord_matches_the_cpu_and_needs_compensated_concentrations() {
 /// same numbers bit for bit as one binding and one row of workgroups.
 #[test]
 fn split_bindings_and_2d_dispatch_change_nothing() {
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let (mesh, stim) = slab([30, 4, 3], 0.1, CellType::Epi);
@@ -268,7 +249,7 @@ fn split_bindings_and_2d_dispatch_change_nothing() {
 /// CPU's f64 product for a smooth field with a front (the device sums f32 differences).
 #[test]
 fn diffusion_operator_matches_the_cpu() {
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let mut mesh = VoxelMesh::cuboid(0.2, [20, 12, 4]).expect("mesh");
@@ -314,7 +295,7 @@ fn diffusion_operator_matches_the_cpu() {
 #[test]
 fn lead_field_product_matches_the_cpu() {
     use cardiotwin_ecg::{EcgScale, ElectrodeSet, LeadFieldMatrix};
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let (mesh, stim) = slab([40, 10, 4], 0.25, CellType::Epi);
@@ -373,7 +354,7 @@ fn lead_field_product_matches_the_cpu() {
 /// a live conductivity change slows conduction as on the CPU.
 #[test]
 fn cell_states_and_live_conductivity_follow_the_cpu() {
-    if !have_gpu() {
+    if !have_gpu_for_tests() {
         return;
     }
     let (mesh, stim) = slab([40, 2, 2], 0.1, CellType::Epi);
