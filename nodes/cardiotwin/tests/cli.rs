@@ -122,9 +122,7 @@ role = "task"
 wait_for = "nobody"
 "#,
     );
-    let mut launch = cardiotwin();
-    launch.arg("launch").arg(&p).arg("--json");
-    let (child, rx) = common::spawn_logged(launch);
+    let (child, rx) = common::spawn_launch(&p);
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut log = Vec::new();
     let mut solver_pid = None;

@@ -117,13 +117,7 @@ fn kill_mid_run(victim: &str) {
     let bus = cardiotwin_runtime::Bus::new(transport, &session, "test").expect("bus");
     let mut ecg: cardiotwin_runtime::Subscriber<cardiotwin_msgs::EcgBlock> =
         bus.subscriber().expect("ecg subscriber");
-    let mut launch = cardiotwin();
-    launch
-        .current_dir(repo_root())
-        .arg("launch")
-        .arg(&file)
-        .arg("--json");
-    let (child, rx) = spawn_logged(launch);
+    let (child, rx) = common::spawn_launch(&file);
     let deadline = Instant::now() + Duration::from_secs(90);
     let mut log = Vec::new();
     let mut pid = None;
@@ -550,13 +544,7 @@ fn a_zenoh_reader_paused_mid_run_loses_no_frame() {
             "[zenoh]\nconfig_file = \"paused-zenoh.json5\"\n",
         ),
     );
-    let mut launch = cardiotwin();
-    launch
-        .current_dir(repo_root())
-        .arg("launch")
-        .arg(&file)
-        .arg("--json");
-    let (child, rx) = spawn_logged(launch);
+    let (child, rx) = common::spawn_launch(&file);
     let deadline = Instant::now() + Duration::from_secs(120);
     let client = common::zenoh_client(&endpoint, deadline);
     // The pause comes once ECG is flowing, so the solver is mid-run.

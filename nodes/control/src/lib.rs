@@ -120,6 +120,12 @@ pub fn control_param_specs() -> Vec<ParamSpec> {
             AppliesAt::Restart,
             "give up when no worker has joined after this long",
         ),
+        ParamSpec::string(
+            "wait_for",
+            "",
+            AppliesAt::Restart,
+            "comma-separated nodes that must be running before the first job goes out (a recorder, so the bag holds every job)",
+        ),
     ]
 }
 
@@ -583,6 +589,10 @@ pub fn run_control(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let worker_timeout = Duration::from_secs_f64(ctx.params.f64("worker_timeout_s"));
     let startup_timeout = Duration::from_secs_f64(ctx.params.f64("startup_timeout_s"));
     ctx.report(NodeState::Running, NodeProgress::default())?;
+    let wait_for = ctx.params.list("wait_for");
+    if !ctx.wait_for_nodes(&wait_for, NodeState::Running)? {
+        return Ok(());
+    }
     let outcome = run_sweep(ctx, &spec, worker_timeout, startup_timeout, &mut log_event)?;
     for line in &outcome.summary {
         tracing::info!("{line}");

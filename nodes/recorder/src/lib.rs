@@ -114,14 +114,6 @@ pub fn param_specs() -> Vec<ParamSpec> {
     ]
 }
 
-fn list(s: &str) -> Vec<String> {
-    s.split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(String::from)
-        .collect()
-}
-
 /// A payload as a reader thread received it.
 #[derive(Debug)]
 pub struct Incoming {
@@ -490,7 +482,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     }
     let vm_stride = u64::try_from(p.i64("vm_stride")).unwrap_or(0);
     let heart_vm_stride = u64::try_from(p.i64("heart_vm_stride")).unwrap_or(1);
-    let requested = list(&p.string("topics"));
+    let requested = p.list("topics");
     let topics: Vec<String> = if requested.is_empty() {
         cardiotwin_msgs::ALL_TOPICS
             .iter()
@@ -515,7 +507,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             Err(e) => tracing::warn!("launch file {launch_file} not stored in the bag: {e}"),
         }
     }
-    let nodes = list(&p.string("nodes"));
+    let nodes = p.list("nodes");
     let recorder_params: serde_json::Map<String, serde_json::Value> = param_specs()
         .iter()
         .filter(|s| s.name != "launch_text")

@@ -107,14 +107,6 @@ pub struct Settings {
     pub rmw_zenoh: Option<ZenohConfig>,
 }
 
-fn list(s: &str) -> Vec<String> {
-    s.split(',')
-        .map(str::trim)
-        .filter(|x| !x.is_empty())
-        .map(String::from)
-        .collect()
-}
-
 fn input(what: &str, reason: String) -> NodeError {
     NodeError::Input {
         what: format!("parameter {what}"),
@@ -138,7 +130,7 @@ pub fn check_distro(distro: &str) -> Result<(), String> {
 impl Settings {
     pub fn from_params(p: &cardiotwin_runtime::ParamStore) -> Result<Self, NodeError> {
         check_distro(&p.string("distro")).map_err(|r| input("distro", r))?;
-        let topics = list(&p.string("topics"));
+        let topics = p.list("topics");
         if topics.is_empty() {
             return Err(input("topics", "names no topic".into()));
         }
@@ -161,7 +153,8 @@ impl Settings {
             )
         })?;
         let dds_interfaces = if p.bool("dds") {
-            let addrs = list(&p.string("dds_interfaces"))
+            let addrs = p
+                .list("dds_interfaces")
                 .iter()
                 .map(|a| {
                     a.parse::<IpAddr>()
@@ -177,8 +170,8 @@ impl Settings {
         };
         let rmw_zenoh = p.bool("rmw_zenoh").then(|| ZenohConfig {
             mode: ZenohMode::Peer,
-            listen: list(&p.string("zenoh_listen")),
-            connect: list(&p.string("zenoh_connect")),
+            listen: p.list("zenoh_listen"),
+            connect: p.list("zenoh_connect"),
             config_file: None,
             gossip: true,
         });

@@ -301,6 +301,16 @@ impl ParamStore {
             .to_string()
     }
 
+    /// A comma-separated string parameter as its items, blanks dropped ("ecg, recorder").
+    pub fn list(&self, name: &str) -> Vec<String> {
+        self.string(name)
+            .split(',')
+            .map(str::trim)
+            .filter(|x| !x.is_empty())
+            .map(String::from)
+            .collect()
+    }
+
     /// Handles a ParamChange addressed to this node; `None` when it is for another node.
     /// Whether this request was already answered (a control node's resend).
     pub fn is_repeat(&self, change: &ParamChange) -> bool {

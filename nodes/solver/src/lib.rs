@@ -371,14 +371,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let Some(anatomy) = ctx.wait_latched(&mut anatomy_sub)? else {
         return Ok(());
     };
-    let wait_for: Vec<String> = ctx
-        .params
-        .string("wait_for")
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(String::from)
-        .collect();
+    let wait_for = ctx.params.list("wait_for");
     let mut run = SolverRun::new(&anatomy, &ctx.params)?;
     let (beats, bcl_ms, interval_ms, total_ms) =
         (run.beats, run.bcl_ms, run.interval_ms, run.total_ms);

@@ -148,6 +148,19 @@ pub fn spawn_logged(mut cmd: Command) -> (std::process::Child, std::sync::mpsc::
     (child, rx)
 }
 
+/// `cardiotwin launch FILE --json` from the repository root, spawned as `spawn_logged` does.
+pub fn spawn_launch(
+    file: &std::path::Path,
+) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
+    let mut launch = cardiotwin();
+    launch
+        .current_dir(repo_root())
+        .arg("launch")
+        .arg(file)
+        .arg("--json");
+    spawn_logged(launch)
+}
+
 /// The pid in the launcher's `node "<node>" (<role> <kind>) started, pid N` line, if `line`
 /// is that line.
 pub fn started_pid(line: &str, node: &str) -> Option<i32> {
