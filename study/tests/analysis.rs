@@ -148,6 +148,8 @@ fn results() -> Vec<JobResult> {
                 scenario,
                 varied: BTreeMap::new(),
                 cells: 1000,
+                backend: "cpu".into(),
+                ecg_on_device: false,
                 myocardial_volume_ml: volume,
                 simulated_ms: 400.0,
                 max_activation_ms: Some(80.0),

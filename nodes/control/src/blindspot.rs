@@ -244,6 +244,11 @@ impl JobWatch for Collect {
         self.sets = Some(sets.clone());
     }
 
+    /// Every frame: the map is drawn from the whole beat's V.
+    fn wants_frame(&mut self, _final_frame: bool) -> bool {
+        true
+    }
+
     fn frame(&mut self, t_ms: f64, _beat: u32, _final_frame: bool, vm_mv: &[f32]) {
         self.times_ms.push(t_ms);
         self.frames.push(vm_mv.to_vec());

@@ -8,7 +8,7 @@ use cardiotwin_clinical::Sex;
 use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, Header};
 use cardiotwin_node_diagnosis::RunTraces;
 use cardiotwin_node_ecg::EcgStream;
-use cardiotwin_node_solver::SolverRun;
+use cardiotwin_node_solver::{InlineEcg, SolverRun};
 use serde::{Deserialize, Serialize};
 
 use crate::SweepError;
@@ -72,6 +72,12 @@ pub struct JobResult {
     pub scenario: Scenario,
     pub varied: std::collections::BTreeMap<String, serde_json::Value>,
     pub cells: usize,
+    /// The solver backend that ran it ("cpu" or "gpu").
+    #[serde(default)]
+    pub backend: String,
+    /// Whether the ECG's `W V` was formed on the solver's device (only potentials came back).
+    #[serde(default)]
+    pub ecg_on_device: bool,
     pub myocardial_volume_ml: f64,
     pub simulated_ms: f64,
     pub max_activation_ms: Option<f64>,
@@ -170,11 +176,19 @@ pub type ProgressFn<'a> = dyn Fn(f64, &str) + Sync + 'a;
 /// Sees a job's heart while it runs: a worker streams it to a live view. `()` watches nothing.
 pub trait JobWatch {
     fn anatomy(&mut self, _anatomy: &Anatomy, _sets: &ElectrodeSets) {}
+    /// Whether it takes this frame's V: on a GPU backend V stays on the device otherwise.
+    /// No default, so that a watch that needs every frame cannot lose them by omission.
+    fn wants_frame(&mut self, final_frame: bool) -> bool;
+    /// A frame it asked for with [`JobWatch::wants_frame`].
     fn frame(&mut self, _t_ms: f64, _beat: u32, _final_frame: bool, _vm_mv: &[f32]) {}
     fn activation(&mut self, _map: &ActivationMap) {}
 }
 
-impl JobWatch for () {}
+impl JobWatch for () {
+    fn wants_frame(&mut self, _final_frame: bool) -> bool {
+        false
+    }
+}
 
 /// Turns a node's or the solver's error into this job's failure.
 fn failed<E: std::fmt::Display>(job: &Job) -> impl Fn(E) -> SweepError + '_ {
@@ -210,6 +224,7 @@ pub fn run_job(
     progress(0.0, "building the lead fields");
     // The solver's own mesh: the lead fields are over the same cells.
     let mut stream = EcgStream::new(&run.mesh, &sets, &job.store("ecg")?).map_err(failed(job))?;
+    let mut ecg_source = InlineEcg::new(run.sim.as_mut(), &stream).map_err(failed(job))?;
     let cells = run.sim.len();
     let frames = run.frames();
     let steps_per_frame = run.steps_per_frame();
@@ -224,9 +239,21 @@ pub fn run_job(
         }
         let t = k as f64 * run.interval_ms;
         run.sim.advance_to(t).map_err(failed(job))?;
-        run.sim.write_vm_mv(&mut vm).map_err(failed(job))?;
-        watch.frame(t, run.beat_at(t), k == frames, &vm);
-        if let Some(block) = stream.push(t, &vm, k == frames).map_err(failed(job))? {
+        let watched = watch.wants_frame(k == frames);
+        if watched {
+            run.sim.write_vm_mv(&mut vm).map_err(failed(job))?;
+            watch.frame(t, run.beat_at(t), k == frames, &vm);
+        }
+        let block = ecg_source
+            .sample(
+                run.sim.as_mut(),
+                &mut stream,
+                t,
+                k == frames,
+                watched.then_some(vm.as_slice()),
+            )
+            .map_err(failed(job))?;
+        if let Some(block) = block {
             sample_rate_hz = block.sample_rate_hz;
             traces.add(&block).map_err(failed(job))?;
             messages.ecg.push(block);
@@ -332,6 +359,8 @@ pub fn run_job(
         scenario: job.scenario,
         varied: job.varied.clone(),
         cells,
+        backend: run.sim.backend().name().to_string(),
+        ecg_on_device: ecg_source.on_device(),
         myocardial_volume_ml: anatomy.myocardial_volume_ml,
         simulated_ms: run.total_ms,
         max_activation_ms: max_activation,

@@ -201,11 +201,12 @@ impl JobWatch for LiveStream {
         }
     }
 
-    fn frame(&mut self, t_ms: f64, beat: u32, final_frame: bool, vm_mv: &[f32]) {
+    fn wants_frame(&mut self, final_frame: bool) -> bool {
         let due = self.last_frame.is_none_or(|t| t.elapsed() >= self.interval);
-        if self.off || !(due || final_frame) {
-            return;
-        }
+        !self.off && (due || final_frame)
+    }
+
+    fn frame(&mut self, t_ms: f64, beat: u32, final_frame: bool, vm_mv: &[f32]) {
         self.last_frame = Some(Instant::now());
         let r = self
             .vm
@@ -614,6 +615,24 @@ pub fn run_control(ctx: &mut NodeContext) -> Result<(), NodeError> {
             outcome.failed.len(),
             outcome.failed
         )));
+    }
+    if outcome.interrupted {
+        // Stopped before the end: the session's status must not say the sweep is done.
+        let done = outcome.already_done + outcome.done_now;
+        let message = format!(
+            "interrupted with {done} of {} jobs done; run it again to resume",
+            outcome.jobs
+        );
+        tracing::warn!("{message}");
+        ctx.report(
+            NodeState::Stopping,
+            NodeProgress {
+                progress: done as f64 / outcome.jobs.max(1) as f64,
+                message,
+                ..NodeProgress::default()
+            },
+        )?;
+        return Ok(());
     }
     ctx.report(
         NodeState::Done,

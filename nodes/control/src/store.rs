@@ -264,6 +264,8 @@ mod tests {
             scenario: Scenario::Healthy,
             varied: Default::default(),
             cells: 10,
+            backend: "cpu".into(),
+            ecg_on_device: false,
             myocardial_volume_ml: 88.0,
             simulated_ms: 450.0,
             max_activation_ms: Some(120.0),

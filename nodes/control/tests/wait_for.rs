@@ -1,10 +1,11 @@
 //! The control node holds its first job until the nodes named in `wait_for` run (a recorder
-//! that joins late would otherwise miss the first jobs, and its bag would not hold the sweep).
+//! that joins late would otherwise miss the first jobs, and its bag would not hold the sweep),
+//! and a sweep stopped midway says so in its status.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use cardiotwin_msgs::SweepCommand;
+use cardiotwin_msgs::{NodeStatus, SweepCommand};
 use cardiotwin_runtime::bus::{Bus, InProcTransport, Transport};
 use cardiotwin_runtime::{
     NodeContext, NodeOptions, NodeProgress, NodeState, ShutdownFlag, TransportKind,
@@ -46,7 +47,7 @@ fn first_job(
 }
 
 #[test]
-fn the_first_job_waits_for_the_nodes_named_in_wait_for() {
+fn the_first_job_waits_for_the_nodes_named_in_wait_for_and_a_stop_is_not_done() {
     let dir = std::env::temp_dir().join(format!("cardiotwin-wait-for-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
     let sweep = dir.join("sweep.toml");
@@ -106,10 +107,24 @@ fn the_first_job_waits_for_the_nodes_named_in_wait_for() {
         "{}",
         job.spec_json
     );
+    let mut status = bus.subscriber::<NodeStatus>().expect("subscriber");
     shutdown.raise();
     control
         .join()
         .expect("control thread")
         .expect("control ends cleanly when stopped");
+    // Stopped with its one job unfinished, it says so rather than "done".
+    let mut last = None;
+    while let Some(st) = status.recv(Duration::ZERO).expect("receive") {
+        if st.node == "control" {
+            last = Some(st);
+        }
+    }
+    let last = last.expect("control's status");
+    assert_eq!(last.state, "stopping", "{last:?}");
+    assert!(
+        last.message.contains("interrupted with 0 of 1 jobs done"),
+        "{last:?}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,7 +3,8 @@
 
 use std::time::{Duration, Instant};
 
-use cardiotwin_msgs::{ActivationMap, Anatomy, Header, VmFrame};
+use cardiotwin_msgs::{ActivationMap, Anatomy, EcgBlock, Header, VmFrame};
+use cardiotwin_node_ecg::EcgStream;
 use cardiotwin_runtime::convert::mesh_from_anatomy;
 use cardiotwin_runtime::{
     AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, ParamStore,
@@ -216,6 +217,66 @@ fn stimuli(
 }
 
 /// A failure of the computation (the solver's, on whatever backend) as the node reports it.
+/// Where a run's inline ECG comes from: on a device backend `W V` is formed where V is and
+/// only one potential per electrode comes back; otherwise V is read back and multiplied here.
+#[derive(Debug)]
+pub struct InlineEcg {
+    on_device: bool,
+    potentials: Vec<f64>,
+    vm_mv: Vec<f32>,
+}
+
+impl InlineEcg {
+    /// Hands `stream`'s lead fields to the backend, which keeps them if it can.
+    pub fn new(sim: &mut dyn TissueSolver, stream: &EcgStream) -> Result<Self, NodeError> {
+        let m = stream.matrix();
+        let on_device = sim
+            .upload_lead_field(m.weights(), m.rows())
+            .map_err(|e| NodeError::Compute(format!("lead fields on the device: {e}")))?;
+        if on_device {
+            tracing::info!(
+                rows = m.rows(),
+                "inline ECG on the device: W V formed where V is"
+            );
+        }
+        Ok(Self {
+            on_device,
+            potentials: vec![0.0; if on_device { m.rows() } else { 0 }],
+            vm_mv: Vec::new(),
+        })
+    }
+
+    /// Whether `W V` is formed on the solver's device.
+    pub fn on_device(&self) -> bool {
+        self.on_device
+    }
+
+    /// One ECG sample at the solver's current time; `vm_mv` is V when the caller has already
+    /// read it back (used only where the product is formed here).
+    pub fn sample(
+        &mut self,
+        sim: &mut dyn TissueSolver,
+        stream: &mut EcgStream,
+        t_ms: f64,
+        last: bool,
+        vm_mv: Option<&[f32]>,
+    ) -> Result<Option<EcgBlock>, NodeError> {
+        if self.on_device {
+            sim.lead_field_potentials(&mut self.potentials)
+                .map_err(compute_error)?;
+            return stream.push_potentials(t_ms, &self.potentials, last);
+        }
+        match vm_mv {
+            Some(vm) => stream.push(t_ms, vm, last),
+            None => {
+                self.vm_mv.resize(sim.len(), 0.0);
+                sim.write_vm_mv(&mut self.vm_mv).map_err(compute_error)?;
+                stream.push(t_ms, &self.vm_mv, last)
+            }
+        }
+    }
+}
+
 fn compute_error(e: impl std::fmt::Display) -> NodeError {
     NodeError::Compute(e.to_string())
 }
@@ -390,25 +451,9 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             });
         }
     };
-    // A device backend forms the inline ECG where V is: only the potentials come back.
-    let mut potentials = Vec::new();
-    let device_ecg = match inline.as_ref() {
-        Some((stream, _)) => {
-            let m = stream.matrix();
-            potentials = vec![0.0; m.rows()];
-            let on_device = run
-                .sim
-                .upload_lead_field(m.weights(), m.rows())
-                .map_err(|e| NodeError::Compute(format!("lead fields on the device: {e}")))?;
-            if on_device {
-                tracing::info!(
-                    rows = m.rows(),
-                    "inline ECG on the device: W V formed where V is"
-                );
-            }
-            on_device
-        }
-        None => false,
+    let mut ecg_source = match inline.as_ref() {
+        Some((stream, _)) => Some(InlineEcg::new(run.sim.as_mut(), stream)?),
+        None => None,
     };
     let publish_vm = ctx.params.bool("publish_vm");
     let mut vm_pub = ctx.bus.publisher_on::<VmFrame>(
@@ -426,7 +471,6 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let frames = run.frames();
     let started = Instant::now();
     let steps_per_frame = run.steps_per_frame();
-    let mut vm_scratch: Vec<f32> = Vec::new();
     let mut new_conductivity = false;
     for k in 0..=frames {
         if ctx.should_stop() {
@@ -443,19 +487,9 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             })?;
             read.map_err(compute_error)?;
         }
-        if let Some((stream, ecg_pub)) = inline.as_mut() {
-            let block = if device_ecg {
-                run.sim
-                    .lead_field_potentials(&mut potentials)
-                    .map_err(compute_error)?;
-                stream.push_potentials(t, &potentials, k == frames)?
-            } else {
-                vm_scratch.resize(cells, 0.0);
-                run.sim
-                    .write_vm_mv(&mut vm_scratch)
-                    .map_err(compute_error)?;
-                stream.push(t, &vm_scratch, k == frames)?
-            };
+        if let (Some((stream, ecg_pub)), Some(source)) = (inline.as_mut(), ecg_source.as_mut()) {
+            // V went straight into the VmFrame's shared memory: the source reads it again.
+            let block = source.sample(run.sim.as_mut(), stream, t, k == frames, None)?;
             if let Some(mut block) = block {
                 ecg_pub.publish(&mut block)?;
             }

@@ -10,56 +10,9 @@ use crate::math::{self, Mat3, Vec3};
 use crate::{AnatomyError, CardiacOrientation};
 use serde::{Deserialize, Serialize};
 
-/// The ten electrodes. RL is the ground and in no lead.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum Electrode {
-    RA,
-    LA,
-    LL,
-    RL,
-    V1,
-    V2,
-    V3,
-    V4,
-    V5,
-    V6,
-}
-
-impl Electrode {
-    /// The order of [`ElectrodeSet::positions_mm`].
-    pub const ALL: [Self; 10] = [
-        Self::RA,
-        Self::LA,
-        Self::LL,
-        Self::RL,
-        Self::V1,
-        Self::V2,
-        Self::V3,
-        Self::V4,
-        Self::V5,
-        Self::V6,
-    ];
-    pub const PRECORDIAL: [Self; 6] = [Self::V1, Self::V2, Self::V3, Self::V4, Self::V5, Self::V6];
-
-    pub fn index(self) -> usize {
-        self as usize
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::RA => "RA",
-            Self::LA => "LA",
-            Self::LL => "LL",
-            Self::RL => "RL",
-            Self::V1 => "V1",
-            Self::V2 => "V2",
-            Self::V3 => "V3",
-            Self::V4 => "V4",
-            Self::V5 => "V5",
-            Self::V6 => "V6",
-        }
-    }
-}
+/// The ten electrodes, in the order of [`ElectrodeSet::positions_mm`]: the ECG crate's, so a
+/// placement made here indexes its lead fields without a translation.
+pub use cardiotwin_ecg::Electrode;
 
 /// A change of the heart's position and orientation relative to the torso (paper Methods):
 /// the heart moves by `translation_mm` and its Euler angles change by the three increments.

@@ -95,6 +95,12 @@ impl Lead {
         }
     }
 
+    /// Its column in a recorded twelve-lead trace ([`Lead::STANDARD`]); `None` for -aVR,
+    /// which no recording carries.
+    pub fn index(self) -> Option<usize> {
+        Lead::STANDARD.iter().position(|&l| l == self)
+    }
+
     /// True for V2 and V3, the leads whose ST cut-points depend on sex and age.
     pub fn is_v2_v3(self) -> bool {
         matches!(self, Lead::V2 | Lead::V3)

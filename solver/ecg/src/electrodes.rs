@@ -41,6 +41,15 @@ impl Electrode {
         Electrode::V5,
         Electrode::V6,
     ];
+    /// The six chest electrodes, V1 to V6.
+    pub const PRECORDIAL: [Electrode; 6] = [
+        Electrode::V1,
+        Electrode::V2,
+        Electrode::V3,
+        Electrode::V4,
+        Electrode::V5,
+        Electrode::V6,
+    ];
 
     /// Position of this electrode in [`Electrode::ALL`] and in a set's rows.
     pub fn index(self) -> usize {

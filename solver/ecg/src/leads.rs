@@ -93,65 +93,11 @@ impl Default for EcgScale {
     }
 }
 
-/// The twelve standard leads.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum Lead {
-    I,
-    II,
-    III,
-    #[serde(rename = "aVR")]
-    AVR,
-    #[serde(rename = "aVL")]
-    AVL,
-    #[serde(rename = "aVF")]
-    AVF,
-    V1,
-    V2,
-    V3,
-    V4,
-    V5,
-    V6,
-}
+/// The leads: the clinical crate's, so a lead computed here is the lead the diagnosis reads.
+pub use cardiotwin_clinical::Lead;
 
 /// The leads in standard order: I, II, III, aVR, aVL, aVF, V1..V6.
-pub const LEADS: [Lead; 12] = [
-    Lead::I,
-    Lead::II,
-    Lead::III,
-    Lead::AVR,
-    Lead::AVL,
-    Lead::AVF,
-    Lead::V1,
-    Lead::V2,
-    Lead::V3,
-    Lead::V4,
-    Lead::V5,
-    Lead::V6,
-];
-
-impl Lead {
-    pub fn index(self) -> usize {
-        self as usize
-    }
-
-    /// The clinical name (aVR, not AVR).
-    pub fn name(self) -> &'static str {
-        match self {
-            Lead::I => "I",
-            Lead::II => "II",
-            Lead::III => "III",
-            Lead::AVR => "aVR",
-            Lead::AVL => "aVL",
-            Lead::AVF => "aVF",
-            Lead::V1 => "V1",
-            Lead::V2 => "V2",
-            Lead::V3 => "V3",
-            Lead::V4 => "V4",
-            Lead::V5 => "V5",
-            Lead::V6 => "V6",
-        }
-    }
-}
+pub const LEADS: [Lead; 12] = Lead::STANDARD;
 
 /// One sample of the twelve leads of one electrode set, with its scale. Fields are in standard
 /// order and serialise under the clinical lead names, so a JSON reader sees
@@ -211,9 +157,12 @@ impl TwelveLead {
         }
     }
 
-    /// The value of one lead.
+    /// The value of one lead (-aVR, the Cabrera display's, is minus aVR).
     pub fn get(&self, lead: Lead) -> f64 {
-        self.values()[lead.index()]
+        match lead.index() {
+            Some(i) => self.values()[i],
+            None => -self.avr,
+        }
     }
 
     /// All twelve in standard order ([`LEADS`]).
@@ -302,9 +251,10 @@ mod tests {
         for (a, b) in back.values().iter().zip(l.values()) {
             assert!((a - b).abs() <= 2.0 * f64::EPSILON * b.abs(), "{a} vs {b}");
         }
-        for lead in LEADS {
-            assert_eq!(l.get(lead), l.values()[lead.index()]);
+        for (i, lead) in LEADS.into_iter().enumerate() {
+            assert_eq!(l.get(lead), l.values()[i]);
         }
+        assert_eq!(l.get(Lead::MinusAVR), -l.avr);
     }
 
     #[test]

@@ -327,7 +327,10 @@ fn apex_first_activation_gives_positive_ii_v5_v6_and_negative_avr() {
         traces.push(leads[0].values());
     }
     let summary = |lead: Lead| {
-        let v: Vec<f64> = traces.iter().map(|t| t[lead.index()]).collect();
+        let v: Vec<f64> = traces
+            .iter()
+            .map(|t| t[lead.index().expect("recorded")])
+            .collect();
         let peak = v
             .iter()
             .copied()
