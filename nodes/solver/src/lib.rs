@@ -216,7 +216,6 @@ fn stimuli(
         .collect())
 }
 
-/// A failure of the computation (the solver's, on whatever backend) as the node reports it.
 /// Where a run's inline ECG comes from: on a device backend `W V` is formed where V is and
 /// only one potential per electrode comes back; otherwise V is read back and multiplied here.
 #[derive(Debug)]
@@ -277,6 +276,7 @@ impl InlineEcg {
     }
 }
 
+/// A failure of the computation (the solver's, on whatever backend) as the node reports it.
 fn compute_error(e: impl std::fmt::Display) -> NodeError {
     NodeError::Compute(e.to_string())
 }
@@ -488,7 +488,8 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             read.map_err(compute_error)?;
         }
         if let (Some((stream, ecg_pub)), Some(source)) = (inline.as_mut(), ecg_source.as_mut()) {
-            // V went straight into the VmFrame's shared memory: the source reads it again.
+            // No V is kept here (a VmFrame takes it straight into shared memory): the source
+            // reads what it needs.
             let block = source.sample(run.sim.as_mut(), stream, t, k == frames, None)?;
             if let Some(mut block) = block {
                 ecg_pub.publish(&mut block)?;
