@@ -441,7 +441,10 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let mut inline = match ctx.params.string("ecg").as_str() {
         "node" => None,
         "inline" => match cardiotwin_node_ecg::stream_for_session(ctx)? {
-            Some(s) => Some(s),
+            Some((stream, ecg_pub)) => {
+                let source = InlineEcg::new(run.sim.as_mut(), &stream)?;
+                Some((stream, ecg_pub, source))
+            }
             None => return Ok(()),
         },
         o => {
@@ -450,10 +453,6 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
                 reason: format!("{o:?}: expected node or inline"),
             });
         }
-    };
-    let mut ecg_source = match inline.as_ref() {
-        Some((stream, _)) => Some(InlineEcg::new(run.sim.as_mut(), stream)?),
-        None => None,
     };
     let publish_vm = ctx.params.bool("publish_vm");
     let mut vm_pub = ctx.bus.publisher_on::<VmFrame>(
@@ -487,7 +486,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             })?;
             read.map_err(compute_error)?;
         }
-        if let (Some((stream, ecg_pub)), Some(source)) = (inline.as_mut(), ecg_source.as_mut()) {
+        if let Some((stream, ecg_pub, source)) = inline.as_mut() {
             // No V is kept here (a VmFrame takes it straight into shared memory): the source
             // reads what it needs.
             let block = source.sample(run.sim.as_mut(), stream, t, k == frames, None)?;
