@@ -87,6 +87,11 @@ pub trait TissueSolver: Send + std::fmt::Debug {
         mesh: &VoxelMesh,
         conductivity: Conductivity,
     ) -> Result<(), SolverError>;
+    /// Block updates of the cell ODEs so far, when the run steps multi-rate (None: every
+    /// cell every dt).
+    fn step_counts(&self) -> Option<crate::multirate::StepCounts> {
+        None
+    }
     /// Estimated bytes of state read and written per cell and step, where the backend knows
     /// it (for bandwidth figures).
     fn traffic_bytes_per_cell_step(&self) -> Option<f64> {
@@ -197,5 +202,9 @@ impl TissueSolver for Simulation {
         conductivity: Conductivity,
     ) -> Result<(), SolverError> {
         Simulation::set_conductivity(self, mesh, conductivity)
+    }
+
+    fn step_counts(&self) -> Option<crate::multirate::StepCounts> {
+        Simulation::step_counts(self)
     }
 }

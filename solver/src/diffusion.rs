@@ -357,6 +357,30 @@ impl DiffusionOperator {
         Ok(())
     }
 
+    /// Forward Euler with a step of its own per row: `v_i <- v_i - steps_i dt (A v)_i`, a row
+    /// with 0 steps left as it is (multi-rate stepping's quiet cells between updates). The
+    /// caller keeps `max(steps) dt` within the stability limit.
+    pub fn explicit_step_per_row(
+        &self,
+        v: &mut [f64],
+        scratch: &mut [f64],
+        dt_ms: f64,
+        steps: &[u8],
+    ) {
+        scratch.copy_from_slice(v);
+        let old = &*scratch;
+        v.par_chunks_mut(CHUNK)
+            .zip(steps.par_chunks(CHUNK))
+            .enumerate()
+            .for_each(|(k, (chunk, st))| {
+                for (i, (x, &s)) in chunk.iter_mut().zip(st).enumerate() {
+                    if s != 0 {
+                        *x -= dt_ms * f64::from(s) * self.row_dot(k * CHUNK + i, old);
+                    }
+                }
+            });
+    }
+
     /// Backward Euler: solves `(I + dt A) v_new = v` in place, starting from `v` itself.
     pub fn implicit_step(
         &self,

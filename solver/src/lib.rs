@@ -19,6 +19,7 @@ pub mod error;
 pub mod ionic;
 pub mod mesh;
 pub mod monodomain;
+pub mod multirate;
 pub mod niederer;
 pub mod single_cell;
 pub mod stimulus;
@@ -32,6 +33,7 @@ pub use mesh::{CellType, MeshError, NO_NEIGHBOUR, VoxelMesh, Zone};
 pub use monodomain::{
     CellModelKind, MonodomainConfig, OdeBenchReport, Simulation, TissueStage, bench_ode,
 };
+pub use multirate::{MultiRate, StepCounts, Stepping};
 pub use niederer::{NiedererReport, run_niederer};
 pub use single_cell::{CellReport, CellSpec, CellTrace, PrepaceCache, run_single_cell};
 pub use stimulus::Stimulus;

@@ -15,6 +15,7 @@ use crate::ionic::{
     TenTusscher2006, ToRORd,
 };
 use crate::mesh::{CellType, VoxelMesh, Zone};
+use crate::multirate::{BlockInputs, CellOrder, MultiRateTissue, StepCounts, Stepping};
 use crate::stimulus::Stimulus;
 
 /// Which cell model a tissue runs. In tissue the cell type of each cell comes from
@@ -87,6 +88,9 @@ pub struct MonodomainConfig {
     /// Worker threads of a pool owned by the simulation; 0 uses rayon's global pool.
     /// Results are bitwise identical for any thread count (fixed-order reductions).
     pub threads: usize,
+    /// Every cell every dt (the reference), or multi-rate cell steps.
+    #[serde(default)]
+    pub stepping: Stepping,
 }
 
 impl Default for MonodomainConfig {
@@ -101,6 +105,7 @@ impl Default for MonodomainConfig {
             activation_threshold_mv: 0.0,
             stage: TissueStage::Healthy,
             threads: 0,
+            stepping: Stepping::Fixed,
         }
     }
 }
@@ -125,28 +130,67 @@ struct Tissue<M: CellModel> {
     iks: Vec<f32>,
     states: SoaStates,
     table: M::Table,
+    /// With multi-rate stepping, `param_index`, `iks` and `states` are in its cell layout
+    /// (position `p` holds mesh cell `order[p]`); otherwise in mesh order.
+    multirate: Option<MultiRateTissue<M::Table>>,
 }
 
 impl<M: CellModel> Tissue<M> {
-    fn new(model: M, mesh: &VoxelMesh, stage: TissueStage, dt_ms: f64, v: &mut [f64]) -> Self {
-        let (keys, param_index) = classify_cells(mesh, stage);
+    fn new(
+        model: M,
+        mesh: &VoxelMesh,
+        stage: TissueStage,
+        dt_ms: f64,
+        stepping: Stepping,
+        v: &mut [f64],
+    ) -> Self {
+        let (keys, mut param_index) = classify_cells(mesh, stage);
+        let mut iks = mesh.iks_scale.clone();
+        let multirate = match stepping {
+            Stepping::Fixed => None,
+            Stepping::MultiRate(scheme) => {
+                let k = scheme.coarse_steps(model.max_coarse_dt_ms(), dt_ms);
+                (k > 1).then(|| {
+                    let cells = CellOrder::morton(mesh);
+                    let mut p = param_index.clone();
+                    cells.gather(&param_index, &mut p);
+                    param_index = p;
+                    let mut x = iks.clone();
+                    cells.gather(&iks, &mut x);
+                    iks = x;
+                    let table = model.table(dt_ms * f64::from(k));
+                    let still = (dt_ms * f64::from(2 * k) <= model.max_coarse_dt_ms())
+                        .then(|| model.table(dt_ms * f64::from(2 * k)));
+                    MultiRateTissue::new(cells, scheme, k, table, still)
+                })
+            }
+        };
         let params: Vec<M::Params> = keys.iter().map(|&(t, s)| model.params(t, s)).collect();
         let mut states = SoaStates::new(mesh.len(), M::N_STATES);
         let mut y = [0.0; MAX_STATES];
-        for c in 0..mesh.len() {
-            model.initial_state(&params[param_index[c] as usize], &mut y);
+        for p in 0..mesh.len() {
+            model.initial_state(&params[param_index[p] as usize], &mut y);
+            let c = multirate.as_ref().map_or(p, |m| m.cells.order[p] as usize);
             v[c] = y[0];
-            states.set_cell(c, &y);
+            states.set_cell(p, &y);
         }
         Self {
             params,
             keys,
             param_index,
-            iks: mesh.iks_scale.clone(),
+            iks,
             states,
             table: model.table(dt_ms),
             model,
+            multirate,
         }
+    }
+
+    /// Position of mesh cell `c` in the state arrays.
+    fn position(&self, c: usize) -> usize {
+        self.multirate
+            .as_ref()
+            .map_or(c, |m| m.cells.position[c] as usize)
     }
 
     /// Overwrites every cell of (cell type, scenario) with the state `y` (e.g. a cached
@@ -156,17 +200,46 @@ impl<M: CellModel> Tissue<M> {
             return 0;
         };
         let mut count = 0;
-        for c in 0..self.param_index.len() {
-            if self.param_index[c] as usize == idx {
+        for p in 0..self.param_index.len() {
+            if self.param_index[p] as usize == idx {
+                let c = self
+                    .multirate
+                    .as_ref()
+                    .map_or(p, |m| m.cells.order[p] as usize);
                 v[c] = y[0];
-                self.states.set_cell(c, y);
+                self.states.set_cell(p, y);
                 count += 1;
             }
+        }
+        if let Some(m) = self.multirate.as_mut() {
+            m.reset();
         }
         count
     }
 
-    fn ode_step(&mut self, v: &mut [f64], stim: &[f64], dt_ms: f64) {
+    /// One step of every cell's ODE; `any_stim` false: `stim` is zero everywhere.
+    fn ode_step(
+        &mut self,
+        v: &mut [f64],
+        stim: &[f64],
+        any_stim: bool,
+        dt_ms: f64,
+        step_index: u64,
+    ) {
+        if let Some(m) = self.multirate.as_mut() {
+            let block_len = self.states.block_len();
+            let inputs = BlockInputs {
+                model: &self.model,
+                table: &self.table,
+                params: &self.params,
+                param_index: &self.param_index,
+                iks: &self.iks,
+                states: &mut self.states.data,
+                block_len,
+            };
+            m.step(inputs, v, any_stim.then_some(stim), dt_ms, step_index);
+            return;
+        }
         let bl = self.states.block_len();
         let model = &self.model;
         let params = &self.params;
@@ -201,7 +274,7 @@ impl<M: CellModel> Tissue<M> {
 
     fn cell_state(&self, c: usize, v: f64, y: &mut [f64]) {
         y[0] = v;
-        self.states.get_cell(c, y);
+        self.states.get_cell(self.position(c), y);
     }
 }
 
@@ -220,6 +293,29 @@ macro_rules! with_tissue {
             AnyTissue::Tor($t) => $body,
         }
     };
+}
+
+impl AnyTissue {
+    /// Lets quiet cells take their diffusion in coarse steps where the operator allows it:
+    /// one explicit substep per step, and one step of the coarse dt within 90% of the
+    /// stability limit.
+    fn couple_diffusion(&mut self, op: &DiffusionOperator, substeps: u32, dt_ms: f64) {
+        with_tissue!(self, t => if let Some(m) = t.multirate.as_mut() {
+            let stable = |steps: u32| dt_ms * f64::from(steps) <= 0.9 * op.max_stable_dt_ms();
+            m.coarse_diffusion = substeps == 1 && stable(m.coarse_steps);
+            m.still_diffusion = !m.coarse_diffusion || stable(2 * m.coarse_steps);
+        });
+    }
+
+    /// Per mesh cell, the steps of dt its diffusion row takes this step, when quiet cells
+    /// take coarse diffusion steps.
+    fn row_steps(&self) -> Option<&[u8]> {
+        with_tissue!(self, t => t
+            .multirate
+            .as_ref()
+            .filter(|m| m.coarse_diffusion)
+            .map(|m| m.row_steps.as_slice()))
+    }
 }
 
 /// What every backend refuses before building anything: an invalid mesh, a dt that is not
@@ -255,6 +351,9 @@ pub fn check_setup(
     }
     for (i, s) in stimuli.iter().enumerate() {
         s.validate(i, mesh.len())?;
+    }
+    if let Stepping::MultiRate(m) = &config.stepping {
+        m.validate()?;
     }
     Ok(())
 }
@@ -381,6 +480,7 @@ impl Simulation {
                     mesh,
                     config.stage,
                     config.dt_ms,
+                    config.stepping,
                     &mut v,
                 )),
                 CellModelKind::TenTusscher2006 => AnyTissue::Tt(Tissue::new(
@@ -388,6 +488,7 @@ impl Simulation {
                     mesh,
                     config.stage,
                     config.dt_ms,
+                    config.stepping,
                     &mut v,
                 )),
                 CellModelKind::ToRORd => AnyTissue::Tor(Tissue::new(
@@ -395,6 +496,7 @@ impl Simulation {
                     mesh,
                     config.stage,
                     config.dt_ms,
+                    config.stepping,
                     &mut v,
                 )),
             };
@@ -405,6 +507,8 @@ impl Simulation {
             None => build()?,
         };
         let substeps = substeps_for(&config, &op)?;
+        let mut tissue = tissue;
+        tissue.couple_diffusion(&op, substeps, config.dt_ms);
         let track = v
             .iter()
             .map(|&x| Track {
@@ -460,6 +564,11 @@ impl Simulation {
             };
         }
         Ok(count)
+    }
+
+    /// Block updates so far, with multi-rate stepping (None: every cell steps every dt).
+    pub fn step_counts(&self) -> Option<StepCounts> {
+        with_tissue!(&self.tissue, t => t.multirate.as_ref().map(|m| m.counts()))
     }
 
     pub fn n_states(&self) -> usize {
@@ -582,6 +691,8 @@ impl Simulation {
     ) -> Result<(), SolverError> {
         let (config, op) = reconfigure(&self.config, self.len(), mesh, conductivity)?;
         self.substeps = substeps_for(&config, &op)?;
+        self.tissue
+            .couple_diffusion(&op, self.substeps, config.dt_ms);
         self.op = op;
         self.config = config;
         Ok(())
@@ -624,7 +735,8 @@ impl Simulation {
             }
         }
         let (v, stim) = (&mut self.v, &self.stim);
-        with_tissue!(&mut self.tissue, t => t.ode_step(v, stim, dt));
+        let step_index = self.steps;
+        with_tissue!(&mut self.tissue, t => t.ode_step(v, stim, any_stim, dt, step_index));
         if self.steps.is_multiple_of(FLUSH_EVERY_STEPS) {
             with_tissue!(&mut self.tissue, t => t.flush_tiny_states());
         }
@@ -635,7 +747,10 @@ impl Simulation {
                 }
             }
         }
-        if self.substeps > 0 {
+        if let Some(steps) = self.tissue.row_steps() {
+            self.op
+                .explicit_step_per_row(&mut self.v, &mut self.scratch, dt, steps);
+        } else if self.substeps > 0 {
             let sub = dt / f64::from(self.substeps);
             for _ in 0..self.substeps {
                 self.op.explicit_step(&mut self.v, &mut self.scratch, sub)?;
@@ -890,6 +1005,67 @@ mod tests {
         assert!((200.0..450.0).contains(&apd), "apd {apd}");
     }
 
+    /// Multi-rate stepping against the fixed-step reference on a ToR-ORd slab through a whole
+    /// beat: the same activation to 0.25 ms, repolarisation to 2 ms, a small fraction of the
+    /// reference's cell updates, and results that do not depend on the thread count. Models
+    /// without a coarse integrator step every cell.
+    #[test]
+    fn multirate_follows_the_fixed_step_reference() {
+        let run = |stepping: Stepping, threads: usize, model: CellModelKind| {
+            let mesh = VoxelMesh::cuboid(0.5, [24, 6, 4]).expect("mesh");
+            let cells = Stimulus::cells_in_box(&mesh, [0.0; 3], [0.6, 10.0, 10.0]);
+            let stim = Stimulus {
+                cells,
+                start_ms: 1.0,
+                duration_ms: 1.0,
+                amplitude: 80.0,
+                period_ms: 0.0,
+                beats: 1,
+            };
+            let config = MonodomainConfig {
+                dt_ms: 0.02,
+                conductivity: Conductivity::NIEDERER_2011,
+                threads,
+                stepping,
+                ..MonodomainConfig::default()
+            };
+            let mut sim = Simulation::new(&mesh, model, config, vec![stim]).expect("sim");
+            sim.advance_to(420.0).expect("run");
+            sim
+        };
+        let multirate = Stepping::MultiRate(crate::multirate::MultiRate::default());
+        let reference = run(Stepping::Fixed, 1, CellModelKind::ToRORd);
+        let fast = run(multirate, 1, CellModelKind::ToRORd);
+        let (ra, rr) = (
+            reference.activation_times_ms(),
+            reference.repolarisation_times_ms(),
+        );
+        let (a, r) = (fast.activation_times_ms(), fast.repolarisation_times_ms());
+        let worst = |x: &[f32], y: &[f32]| {
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0f32, f32::max)
+        };
+        assert!(ra.iter().chain(rr).all(|t| t.is_finite()), "a whole beat");
+        let (da, dr) = (worst(ra, a), worst(rr, r));
+        let counts = fast.step_counts().expect("multi-rate");
+        let work = counts.work_fraction(fast.steps());
+        eprintln!("multi-rate: activation {da:.3} ms, repolarisation {dr:.3} ms, work {work:.3}");
+        assert!(
+            da < 0.25 && dr < 2.0,
+            "activation {da}, repolarisation {dr}"
+        );
+        assert!(work < 0.3, "{counts:?}");
+        let two = run(multirate, 2, CellModelKind::ToRORd);
+        assert_eq!(two.vm_mv(), fast.vm_mv());
+        assert!(
+            run(multirate, 1, CellModelKind::MitchellSchaeffer)
+                .step_counts()
+                .is_none()
+        );
+    }
+
     /// Same result with 1 and 2 threads, bit for bit.
     #[test]
     fn results_do_not_depend_on_thread_count() {
@@ -987,7 +1163,7 @@ pub fn bench_ode(
         let start = std::time::Instant::now();
         for k in 0..steps {
             let stim = if (k as f64) * dt < 1.0 { on } else { off };
-            t.ode_step(v, stim, dt);
+            t.ode_step(v, stim, true, dt, k);
         }
         start.elapsed().as_secs_f64()
     }
@@ -998,6 +1174,7 @@ pub fn bench_ode(
                 &mesh,
                 TissueStage::Healthy,
                 dt_ms,
+                Stepping::Fixed,
                 &mut v,
             );
             (
@@ -1006,14 +1183,28 @@ pub fn bench_ode(
             )
         }
         CellModelKind::TenTusscher2006 => {
-            let mut t = Tissue::new(TenTusscher2006, &mesh, TissueStage::Healthy, dt_ms, &mut v);
+            let mut t = Tissue::new(
+                TenTusscher2006,
+                &mesh,
+                TissueStage::Healthy,
+                dt_ms,
+                Stepping::Fixed,
+                &mut v,
+            );
             (
                 time(&mut t, &mut v, &stim_on, &stim_off, steps, dt_ms),
                 t.states.bytes_per_cell(),
             )
         }
         CellModelKind::ToRORd => {
-            let mut t = Tissue::new(ToRORd, &mesh, TissueStage::Healthy, dt_ms, &mut v);
+            let mut t = Tissue::new(
+                ToRORd,
+                &mesh,
+                TissueStage::Healthy,
+                dt_ms,
+                Stepping::Fixed,
+                &mut v,
+            );
             (
                 time(&mut t, &mut v, &stim_on, &stim_off, steps, dt_ms),
                 t.states.bytes_per_cell(),

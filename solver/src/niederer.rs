@@ -86,6 +86,8 @@ pub fn niederer_setup(
         activation_threshold_mv: 0.0,
         stage: TissueStage::Healthy,
         threads,
+        // The benchmark is the fixed-step reference.
+        stepping: crate::multirate::Stepping::Fixed,
     };
     let stim = Stimulus {
         cells: Stimulus::cells_in_box(&mesh, [0.0; 3], [STIMULUS_CUBE_MM; 3]),

@@ -35,9 +35,10 @@ pub struct StudyArgs {
     /// Skip the sweep: analyse the results already in the output folder.
     #[arg(long)]
     pub report_only: bool,
-    /// Sweep workers to start on this host (0: remote workers only).
-    #[arg(long, default_value_t = 2)]
-    pub workers: usize,
+    /// Sweep workers to start on this host (0: remote workers only). Default: as many as fit
+    /// this machine's cores at the file's `[solver] threads` each.
+    #[arg(long)]
+    pub workers: Option<usize>,
     /// Forget earlier results and run every job again.
     #[arg(long)]
     pub fresh: bool,

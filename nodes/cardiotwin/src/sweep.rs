@@ -26,9 +26,10 @@ pub struct SweepArgs {
     pub file: Option<PathBuf>,
     /// Sweep workers to start on this host (each `cardiotwin node worker`); 0 waits for
     /// remote ones only (`cardiotwin node worker --session S --transport zenoh
-    /// --zenoh-connect ...` on other hosts).
-    #[arg(long, default_value_t = 1)]
-    pub workers: usize,
+    /// --zenoh-connect ...` on other hosts). Default: as many as fit this machine's cores
+    /// at the file's `[solver] threads` each (threads = 0, all cores: one).
+    #[arg(long)]
+    pub workers: Option<usize>,
     /// Run only job I (0-based) in this process and store its result: what each Slurm array
     /// task does.
     #[arg(long, value_name = "I")]
@@ -305,6 +306,19 @@ pub(crate) fn print_outcome(outcome: &SweepOutcome) {
     }
 }
 
+/// Local workers that keep this machine's cores busy without oversubscribing them: cores over
+/// each job's solver threads (0 threads, all cores: one worker).
+pub(crate) fn workers_that_fit(spec: &SweepSpec) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = spec
+        .base
+        .get("solver")
+        .and_then(|s| s.get("threads"))
+        .and_then(serde_json::Value::as_u64)
+        .unwrap_or(0) as usize;
+    cores.checked_div(threads).map_or(1, |n| n.max(1))
+}
+
 /// Runs `spec` on the control node with `a.workers` local workers (and any remote ones) and
 /// a progress bar; `None` when interrupted before the sweep started.
 pub(crate) fn sweep_with_workers(
@@ -338,7 +352,7 @@ pub(crate) fn sweep_with_workers(
     }
     let mut children = spawn_workers(
         &opts,
-        a.workers,
+        a.workers.unwrap_or_else(|| workers_that_fit(spec)),
         a.bag.as_deref(),
         &store_dir.join("workers.log"),
     )?;

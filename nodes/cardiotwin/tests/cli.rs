@@ -285,6 +285,14 @@ fn demo_ecgs_are_clinical(jobs: &std::path::Path) {
         assert_eq!(j["ecg_scale"], "clinical", "{}", j["subject_id"]);
         assert_eq!(j["ecg_source"], "isotropic");
         assert_eq!(j["activation_method"], "purkinje");
+        assert_eq!(j["stepping"], "multirate");
+        assert!(
+            j["ode_work_fraction"]
+                .as_f64()
+                .is_some_and(|w| w > 0.0 && w < 0.5),
+            "{}",
+            j["ode_work_fraction"]
+        );
         let q = median_qrs(j);
         assert!(
             (70.0..=100.0).contains(&q),

@@ -102,56 +102,78 @@ fn a_pipeline_runs_its_solver_on_the_gpu() {
     assert!(err.contains("of 1 electrode placements"), "{err}");
 }
 
-fn ventricle(backend: &str) -> serde_json::Value {
+fn ventricle(args: &[&str]) -> serde_json::Value {
     let o = cardiotwin()
-        .args([
-            "bench",
-            "ventricle",
-            "--dx",
-            "3",
-            "--ms",
-            "20",
-            "--model",
-            "tt06",
-        ])
-        .args(["--backend", backend, "--json"])
+        .args(["bench", "ventricle"])
+        .args(args)
+        .arg("--json")
         .output()
         .expect("runs");
-    assert!(o.status.success(), "{backend}: {}", stderr_of(&o));
+    assert!(o.status.success(), "{args:?}: {}", stderr_of(&o));
     serde_json::from_slice(&o.stdout).expect("JSON")
 }
 
-/// `bench ventricle` on a coarse heart: the same cells and steps on both backends, the
-/// figures a throughput claim needs, and (GPU) the state traffic and the device's copy
-/// bandwidth.
+/// `bench ventricle` on the CPU: the demo's job on a coarse heart with the fixed-step
+/// reference and multi-rate stepping, the second held to the first (activation, ECG of every
+/// placement, diagnoses) with the figures a speed claim needs.
 #[test]
-fn ventricle_bench_reports_throughput_on_both_backends() {
-    let cpu = ventricle("cpu");
-    assert!(cpu["cells"].as_u64().is_some_and(|c| c > 100), "{cpu}");
-    assert_eq!(cpu["steps"], 2000, "20 ms at dt 0.01: {cpu}");
+fn ventricle_bench_holds_multirate_stepping_to_the_fixed_step_reference() {
+    let r = ventricle(&["--dx", "3", "--threads", "1"]);
+    assert!(r["cells"].as_u64().is_some_and(|c| c > 100), "{r}");
+    assert_eq!(r["placements"], 43, "{r}");
+    let runs = r["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2, "{r}");
+    assert_eq!(runs[0]["stepping"], "fixed");
+    assert!(runs[0]["error"].is_null(), "the reference: {r}");
+    assert_eq!(runs[1]["stepping"], "multirate");
+    for run in runs {
+        for k in [
+            "simulation_wall_s",
+            "job_wall_s",
+            "effective_cell_steps_per_s",
+            "speedup",
+        ] {
+            assert!(run[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {r}");
+        }
+    }
+    let e = &runs[1]["error"];
+    let max = |k: &str| e[k]["max_ms"].as_f64().unwrap_or(f64::NAN);
+    assert!(max("activation") < 0.5, "{r}");
+    assert!(max("apd90") < 2.0, "{r}");
+    assert!(
+        e["ecg_min_correlation"].as_f64().is_some_and(|c| c > 0.999),
+        "{r}"
+    );
+    assert!(e["differing_diagnoses"].is_array(), "{r}");
+}
+
+/// `bench ventricle --backend gpu` on a coarse heart: the figures a throughput claim needs,
+/// the state traffic and the device's copy bandwidth.
+#[test]
+fn ventricle_bench_reports_gpu_throughput() {
+    if !have_gpu_for_tests() {
+        return;
+    }
+    let gpu = ventricle(&[
+        "--backend",
+        "gpu",
+        "--dx",
+        "3",
+        "--ms",
+        "20",
+        "--model",
+        "tt06",
+    ]);
+    assert!(gpu["cells"].as_u64().is_some_and(|c| c > 100), "{gpu}");
+    assert_eq!(gpu["steps"], 2000, "20 ms at dt 0.01: {gpu}");
     for k in [
         "wall_s",
         "cell_steps_per_s",
         "extrapolated_wall_s",
         "setup_s",
+        "state_gb_per_s",
+        "device_copy_gb_per_s",
     ] {
-        assert!(cpu[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {cpu}");
+        assert!(gpu[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {gpu}");
     }
-    assert!(cpu["state_gb_per_s"].is_null());
-    if !have_gpu_for_tests() {
-        return;
-    }
-    let gpu = ventricle("gpu");
-    assert_eq!(gpu["cells"], cpu["cells"]);
-    assert_eq!(gpu["steps"], cpu["steps"]);
-    assert!(
-        gpu["state_gb_per_s"].as_f64().is_some_and(|x| x > 0.0),
-        "{gpu}"
-    );
-    assert!(
-        gpu["device_copy_gb_per_s"]
-            .as_f64()
-            .is_some_and(|x| x > 0.0),
-        "{gpu}"
-    );
 }

@@ -88,6 +88,16 @@ pub struct JobResult {
     pub ecg_scale: String,
     #[serde(default)]
     pub ecg_source: String,
+    /// How the cell ODEs advanced: "fixed" (every cell every dt) or "multirate".
+    #[serde(default)]
+    pub stepping: String,
+    /// Seconds of the time loop (wall_s less building the heart, pre-pacing, lead fields and
+    /// delineation).
+    #[serde(default)]
+    pub simulation_wall_s: f64,
+    /// Multi-rate stepping: the cell-model updates made, as a fraction of the fixed step's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ode_work_fraction: Option<f64>,
     pub myocardial_volume_ml: f64,
     pub simulated_ms: f64,
     pub max_activation_ms: Option<f64>,
@@ -326,6 +336,17 @@ pub fn run_job(
         }
     }
     let sim_wall = sim_started.elapsed().as_secs_f64();
+    if let Some(c) = run.sim.step_counts() {
+        tracing::info!(
+            "multi-rate cell steps: {} fine, {} coarse ({} steps each), {} still ({} each) block updates: {:.1}% of the fixed step's",
+            c.fine,
+            c.coarse,
+            c.coarse_steps,
+            c.still,
+            2 * c.coarse_steps,
+            100.0 * c.work_fraction(run.sim.steps())
+        );
+    }
     check_activation(job, &heart, &mut run)?;
     let activation = ActivationMap {
         header: Header {
@@ -425,6 +446,16 @@ pub fn run_job(
         activation_method: heart.tissue_rules.activation.name().to_string(),
         ecg_scale: ecg_params.string("scale"),
         ecg_source: ecg_params.string("source"),
+        stepping: match run.sim.step_counts() {
+            Some(_) => "multirate",
+            None => "fixed",
+        }
+        .to_string(),
+        simulation_wall_s: sim_wall,
+        ode_work_fraction: run
+            .sim
+            .step_counts()
+            .map(|c| c.work_fraction(run.sim.steps())),
         myocardial_volume_ml: anatomy.myocardial_volume_ml,
         simulated_ms: run.total_ms,
         max_activation_ms: max_activation,

@@ -9,6 +9,7 @@
 //! themselves and their current job in their NodeStatus.
 
 pub mod blindspot;
+pub mod compare;
 pub mod geometry;
 pub mod job;
 pub mod slurm;

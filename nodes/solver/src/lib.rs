@@ -14,7 +14,7 @@ use cardiotwin_solver::conductivity::Conductivity;
 use cardiotwin_solver::mesh::{CellType, VoxelMesh};
 use cardiotwin_solver::monodomain::{CellModelKind, MonodomainConfig, TissueStage};
 use cardiotwin_solver::stimulus::Stimulus;
-use cardiotwin_solver::{BackendKind, SolverError, TissueSolver};
+use cardiotwin_solver::{BackendKind, MultiRate, SolverError, Stepping, TissueSolver};
 
 pub mod prepace;
 
@@ -65,6 +65,12 @@ pub fn param_specs() -> Vec<ParamSpec> {
             (Some(0.001), Some(0.5)),
             AppliesAt::Restart,
             "time step",
+        ),
+        ParamSpec::string(
+            "stepping",
+            "multirate",
+            AppliesAt::Restart,
+            "cell ODE steps: multirate (blocks of cells away from an upstroke take 0.2 ms steps of an integrator stable there, diffusion keeps dt; ToR-ORd, the one model with such an integrator: other models, and the gpu backend, step every cell every dt) or fixed (every cell every dt: the reference); multirate:0.1 sets the coarse step (ms)",
         ),
         ParamSpec::f64(
             "frame_interval_ms",
@@ -163,6 +169,41 @@ fn stage(name: &str) -> Result<TissueStage, NodeError> {
             what: "parameter stage".into(),
             reason: format!("{o:?}: expected healthy, ischemia or infarct"),
         }),
+    }
+}
+
+/// The `stepping` parameter: fixed, multirate or multirate:<coarse step in ms>; the gpu
+/// backend steps every cell every dt.
+fn stepping(name: &str, backend: BackendKind) -> Result<Stepping, NodeError> {
+    let bad = |reason: String| NodeError::Input {
+        what: "parameter stepping".into(),
+        reason,
+    };
+    let (mode, coarse) = match name.split_once(':') {
+        Some((mode, dt)) => (
+            mode,
+            Some(dt.parse::<f64>().map_err(|_| {
+                bad(format!(
+                    "{name:?}: the coarse step after ':' is a number of ms"
+                ))
+            })?),
+        ),
+        None => (name, None),
+    };
+    match (mode, backend) {
+        ("fixed", _) if coarse.is_none() => Ok(Stepping::Fixed),
+        ("multirate", BackendKind::Gpu) => Ok(Stepping::Fixed),
+        ("multirate", BackendKind::Cpu) => {
+            let mut m = MultiRate::default();
+            if let Some(c) = coarse {
+                m.coarse_dt_ms = c;
+            }
+            m.validate().map_err(|e| bad(format!("{name:?}: {e}")))?;
+            Ok(Stepping::MultiRate(m))
+        }
+        _ => Err(bad(format!(
+            "{name:?}: expected fixed, multirate or multirate:<coarse step, ms>"
+        ))),
     }
 }
 
@@ -429,14 +470,6 @@ impl SolverRun {
                 });
             }
         };
-        let config = MonodomainConfig {
-            conductivity: scaled(base, p.f64("conductivity_scale")),
-            dt_ms,
-            threads: usize::try_from(p.i64("threads")).unwrap_or(0),
-            stage,
-            ..MonodomainConfig::default()
-        };
-        let stimuli = stimuli(anatomy, bcl_ms, beats)?;
         let backend: BackendKind =
             p.string("backend")
                 .parse()
@@ -444,6 +477,15 @@ impl SolverRun {
                     what: "parameter backend".into(),
                     reason: e.to_string(),
                 })?;
+        let config = MonodomainConfig {
+            conductivity: scaled(base, p.f64("conductivity_scale")),
+            dt_ms,
+            threads: usize::try_from(p.i64("threads")).unwrap_or(0),
+            stage,
+            stepping: stepping(&p.string("stepping"), backend)?,
+            ..MonodomainConfig::default()
+        };
+        let stimuli = stimuli(anatomy, bcl_ms, beats)?;
         let mut sim =
             cardiotwin_solver_gpu::tissue_solver(backend, &mesh, kind, config, stimuli.clone())
                 .map_err(compute_error)?;

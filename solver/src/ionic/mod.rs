@@ -108,6 +108,31 @@ pub trait CellModel: Send + Sync + std::fmt::Debug + Clone + 'static {
     /// Largest dt (ms) at which the model's explicit parts are known to be stable.
     fn max_dt_ms(&self) -> f64;
 
+    /// Largest step (ms) of [`CellModel::step_block_coarse`]: the step multi-rate stepping
+    /// gives cells away from an upstroke. 0 for a model without a coarse integrator of its
+    /// own: multi-rate stepping then steps every cell every dt.
+    fn max_coarse_dt_ms(&self) -> f64 {
+        0.0
+    }
+
+    /// [`CellModel::step_block`] for a coarse step of a quiet block (rest, plateau,
+    /// repolarisation; no stimulus): a model overrides it where its fine step's explicit parts
+    /// limit dt (ToR-ORd's IKr chain), with an integrator stable up to `max_coarse_dt_ms`.
+    #[allow(clippy::too_many_arguments)]
+    fn step_block_coarse(
+        &self,
+        table: &Self::Table,
+        params: &[Self::Params],
+        param_index: &[u8],
+        iks: &[f32],
+        v: &mut [f64],
+        stim: &[f64],
+        block: &mut [f64],
+        dt_ms: f64,
+    ) {
+        self.step_block(table, params, param_index, iks, v, stim, block, dt_ms);
+    }
+
     /// [`CellModel::step_with`] for one block of up to [`LANES`] cells of the
     /// structure-of-arrays layout: `v`, `stim`, `param_index` and `iks` hold the block's cells
     /// (all the same length, at most `LANES`), `block` its states 1.., laid out as
@@ -297,13 +322,26 @@ pub trait LaneKernel {
         stim_mv_per_ms: f64,
         dt_ms: f64,
     );
+    /// A coarse step ([`CellModel::step_block_coarse`]); the fine step unless overridden.
+    #[inline(always)]
+    fn advance_coarse<Y: CellViewMut + ?Sized, W: CellView + ?Sized>(
+        p: &Self::P,
+        iks_scale: f64,
+        y: &mut Y,
+        vt: &W,
+        stim_mv_per_ms: f64,
+        dt_ms: f64,
+    ) {
+        Self::advance(p, iks_scale, y, vt, stim_mv_per_ms, dt_ms);
+    }
 }
 
-/// [`CellModel::step_block`] for a [`LaneKernel`] with `NV` voltage terms and `NR + 1`
-/// states, choosing the AVX2 build at run time where the CPU has it.
+/// [`CellModel::step_block`] (or with `COARSE`, [`CellModel::step_block_coarse`]) for a
+/// [`LaneKernel`] with `NV` voltage terms and `NR + 1` states, choosing the AVX2 build at run
+/// time where the CPU has it.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub fn dispatch_block_step<K: LaneKernel, const NV: usize, const NR: usize>(
+pub fn dispatch_block_step<K: LaneKernel, const NV: usize, const NR: usize, const COARSE: bool>(
     table: &table::VoltageTable,
     params: &[K::P],
     param_index: &[u8],
@@ -318,11 +356,20 @@ pub fn dispatch_block_step<K: LaneKernel, const NV: usize, const NR: usize>(
         // SAFETY: `block_step_avx2` only requires AVX2, which the CPU has (checked just
         // above); its arguments carry no other obligation.
         unsafe {
-            block_step_avx2::<K, NV, NR>(table, params, param_index, iks, v, stim, block, dt_ms)
+            block_step_avx2::<K, NV, NR, COARSE>(
+                table,
+                params,
+                param_index,
+                iks,
+                v,
+                stim,
+                block,
+                dt_ms,
+            )
         };
         return;
     }
-    block_step::<K, NV, NR>(table, params, param_index, iks, v, stim, block, dt_ms);
+    block_step::<K, NV, NR, COARSE>(table, params, param_index, iks, v, stim, block, dt_ms);
 }
 
 /// [`block_step`] compiled with AVX2: four f64 lanes per instruction instead of SSE2's two.
@@ -331,7 +378,12 @@ pub fn dispatch_block_step<K: LaneKernel, const NV: usize, const NR: usize>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn block_step_avx2<K: LaneKernel, const NV: usize, const NR: usize>(
+pub(crate) fn block_step_avx2<
+    K: LaneKernel,
+    const NV: usize,
+    const NR: usize,
+    const COARSE: bool,
+>(
     table: &table::VoltageTable,
     params: &[K::P],
     param_index: &[u8],
@@ -341,7 +393,7 @@ pub(crate) fn block_step_avx2<K: LaneKernel, const NV: usize, const NR: usize>(
     block: &mut [f64],
     dt_ms: f64,
 ) {
-    block_step::<K, NV, NR>(table, params, param_index, iks, v, stim, block, dt_ms);
+    block_step::<K, NV, NR, COARSE>(table, params, param_index, iks, v, stim, block, dt_ms);
 }
 
 /// The vectorised block step: a scalar pass gathers each cell's voltage terms (and its
@@ -350,7 +402,7 @@ pub(crate) fn block_step_avx2<K: LaneKernel, const NV: usize, const NR: usize>(
 /// no branches, unit-stride access).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn block_step<K: LaneKernel, const NV: usize, const NR: usize>(
+pub(crate) fn block_step<K: LaneKernel, const NV: usize, const NR: usize, const COARSE: bool>(
     table: &table::VoltageTable,
     params: &[K::P],
     param_index: &[u8],
@@ -390,7 +442,12 @@ pub(crate) fn block_step<K: LaneKernel, const NV: usize, const NR: usize>(
             rows: &mut *rows,
             l,
         };
-        K::advance(&pl[l], il[l], &mut y, &Lane { cols: &vt, l }, sl[l], dt_ms);
+        let vt = Lane { cols: &vt, l };
+        if COARSE {
+            K::advance_coarse(&pl[l], il[l], &mut y, &vt, sl[l], dt_ms);
+        } else {
+            K::advance(&pl[l], il[l], &mut y, &vt, sl[l], dt_ms);
+        }
     }
     v.copy_from_slice(&vl[..n]);
 }
@@ -433,12 +490,12 @@ where
         for (c, y) in cells.iter_mut().enumerate() {
             model.step_with(&table, &params[idx[c] as usize], 1.0, y, stim[c], dt);
         }
-        block_step::<K, NV, NR>(&table, &params, &idx, &iks, &mut v, &stim, &mut block, dt);
+        block_step::<K, NV, NR, false>(&table, &params, &idx, &iks, &mut v, &stim, &mut block, dt);
         #[cfg(target_arch = "x86_64")]
         if avx2 {
             // SAFETY: AVX2 is present (checked above).
             unsafe {
-                block_step_avx2::<K, NV, NR>(
+                block_step_avx2::<K, NV, NR, false>(
                     &table,
                     &params,
                     &idx,

@@ -405,7 +405,7 @@ impl CellModel for TenTusscher2006 {
         block: &mut [f64],
         dt_ms: f64,
     ) {
-        dispatch_block_step::<Tt06Lanes, NV, { TT06_INITIAL.len() - 1 }>(
+        dispatch_block_step::<Tt06Lanes, NV, { TT06_INITIAL.len() - 1 }, false>(
             table,
             params,
             param_index,

@@ -132,6 +132,9 @@ struct Eval {
     tau: [f64; 4],
     /// Derivatives of the `EULER` states (no stimulus).
     d: [f64; 15],
+    /// Total rate out of each IKr chain state (1/ms), in `EULER` order (C1, C2, C3, I, O):
+    /// the coarse step's exponential update of the chain.
+    ikr_out: [f64; 5],
 }
 
 #[inline(always)]
@@ -629,13 +632,25 @@ fn eval<Y: CellView + ?Sized, W: CellView + ?Sized>(
             d_v, d_camkt, d_nai, d_nass, d_ki, d_kss, d_cass, d_cansr, d_cajsr, d_cai, d_c1, d_c2,
             d_c3, d_i, d_o,
         ],
+        ikr_out: [
+            beta_1 + alpha_2 + alpha_c2_to_i,
+            beta + alpha_1,
+            alpha,
+            beta_i_to_c2 + beta_i,
+            beta_2 + alpha_i,
+        ],
     }
 }
 
 /// One step given voltage terms with decay factors (exact or tabulated), the cell type's
-/// pairs already selected ([`select_epi_pairs`]).
+/// pairs already selected ([`select_epi_pairs`]). `COARSE` is the multi-rate scheme's step for
+/// quiet cells: the IKr Markov chain, whose C2 -> C3 rate reaches 48/ms at rest and limits
+/// forward Euler to about 0.04 ms, takes an exponential (Rush-Larsen-type) update per state at
+/// frozen inflow, `x + dx/dt * (1 - exp(-k dt)) / k` for out-rate `k` (the generalised
+/// Rush-Larsen scheme, Sundnes et al. 2009), rescaled so that the chain's occupancy is
+/// conserved; every other state is updated as in the fine step.
 #[inline(always)]
-fn advance<Y: CellViewMut + ?Sized, W: CellView + ?Sized>(
+fn advance<Y: CellViewMut + ?Sized, W: CellView + ?Sized, const COARSE: bool>(
     p: &TorordParams,
     iks_scale: f64,
     y: &mut Y,
@@ -658,9 +673,27 @@ fn advance<Y: CellViewMut + ?Sized, W: CellView + ?Sized>(
     each!(0 => 32, 1 => 33, 2 => 41, 3 => 42; |k: usize, s: usize| {
         y.set(s, rush_larsen(y.at(s), e.inf[k], e.tau[k], dt));
     });
-    each!(0 => 0, 1 => 1, 2 => 2, 3 => 3, 4 => 4, 5 => 5, 6 => 6, 7 => 7, 8 => 8, 9 => 9, 10 => 34, 11 => 35, 12 => 36, 13 => 37, 14 => 38; |k: usize, s: usize| {
-        y.set(s, y.at(s) + dt * e.d[k]);
-    });
+    if COARSE {
+        let before = y.at(34) + y.at(35) + y.at(36) + y.at(37) + y.at(38);
+        each!(0 => 0, 1 => 1, 2 => 2, 3 => 3, 4 => 4, 5 => 5, 6 => 6, 7 => 7, 8 => 8, 9 => 9; |k: usize, s: usize| {
+            y.set(s, y.at(s) + dt * e.d[k]);
+        });
+        each!(0 => 34, 1 => 35, 2 => 36, 3 => 37, 4 => 38; |k: usize, s: usize| {
+            let z = e.ikr_out[k] * dt;
+            // (1 - exp(-z)) / z, with its limit 1 where z vanishes.
+            let phi = if z > 1e-9 { (1.0 - fastmath::exp(-z)) / z } else { 1.0 };
+            y.set(s, y.at(s) + dt * e.d[10 + k] * phi);
+        });
+        let after = y.at(34) + y.at(35) + y.at(36) + y.at(37) + y.at(38);
+        let scale = before / after;
+        each!(0 => 34, 1 => 35, 2 => 36, 3 => 37, 4 => 38; |_k: usize, s: usize| {
+            y.set(s, y.at(s) * scale);
+        });
+    } else {
+        each!(0 => 0, 1 => 1, 2 => 2, 3 => 3, 4 => 4, 5 => 5, 6 => 6, 7 => 7, 8 => 8, 9 => 9, 10 => 34, 11 => 35, 12 => 36, 13 => 37, 14 => 38; |k: usize, s: usize| {
+            y.set(s, y.at(s) + dt * e.d[k]);
+        });
+    }
     y.set(0, y.at(0) + dt * stim);
     // The stimulus current (-stim uA/uF) is carried by K+.
     y.set(4, y.at(4) + dt * stim * ACAP / (F * VMYO));
@@ -755,7 +788,7 @@ impl CellModel for ToRORd {
         v_terms(y[0], &mut vt);
         to_decay(&mut vt, dt_ms);
         select_epi_pairs(p, &mut vt);
-        advance(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
+        advance::<_, _, false>(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
     }
 
     fn table(&self, dt_ms: f64) -> VoltageTable {
@@ -777,13 +810,20 @@ impl CellModel for ToRORd {
     ) {
         let mut vt = [0.0; NV];
         TorordLanes::voltage_terms(table, p, y[0], dt_ms, &mut vt);
-        advance(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
+        advance::<_, _, false>(p, iks_scale, y, &vt[..], stim_mv_per_ms, dt_ms);
     }
 
     fn max_dt_ms(&self) -> f64 {
         // Forward Euler on V (INa upstroke), the dyadic calcium (tau 0.2 ms, buffered) and the
         // IKr chain.
         0.05
+    }
+
+    fn max_coarse_dt_ms(&self) -> f64 {
+        // Away from the upstroke, with the IKr chain updated exponentially: forward Euler on V
+        // and the buffered concentrations is stable well beyond this (IK1's slope conductance
+        // bounds V's rate near 1/ms); see `coarse_step_follows_the_fine_step`.
+        MAX_COARSE_DT_MS
     }
 
     /// Vectorised over the block's cells: see [`dispatch_block_step`].
@@ -799,7 +839,31 @@ impl CellModel for ToRORd {
         block: &mut [f64],
         dt_ms: f64,
     ) {
-        dispatch_block_step::<TorordLanes, NV, { TORORD_STATE_NAMES.len() - 1 }>(
+        dispatch_block_step::<TorordLanes, NV, { TORORD_STATE_NAMES.len() - 1 }, false>(
+            table,
+            params,
+            param_index,
+            iks,
+            v,
+            stim,
+            block,
+            dt_ms,
+        );
+    }
+
+    #[inline(never)]
+    fn step_block_coarse(
+        &self,
+        table: &VoltageTable,
+        params: &[TorordParams],
+        param_index: &[u8],
+        iks: &[f32],
+        v: &mut [f64],
+        stim: &[f64],
+        block: &mut [f64],
+        dt_ms: f64,
+    ) {
+        dispatch_block_step::<TorordLanes, NV, { TORORD_STATE_NAMES.len() - 1 }, true>(
             table,
             params,
             param_index,
@@ -811,6 +875,9 @@ impl CellModel for ToRORd {
         );
     }
 }
+
+/// The coarse step's limit (ms).
+pub const MAX_COARSE_DT_MS: f64 = 0.5;
 
 /// ToR-ORd's part of the shared block step.
 struct TorordLanes;
@@ -837,7 +904,19 @@ impl LaneKernel for TorordLanes {
         stim_mv_per_ms: f64,
         dt_ms: f64,
     ) {
-        advance(p, iks_scale, y, vt, stim_mv_per_ms, dt_ms);
+        advance::<_, _, false>(p, iks_scale, y, vt, stim_mv_per_ms, dt_ms);
+    }
+
+    #[inline(always)]
+    fn advance_coarse<Y: CellViewMut + ?Sized, W: CellView + ?Sized>(
+        p: &TorordParams,
+        iks_scale: f64,
+        y: &mut Y,
+        vt: &W,
+        stim_mv_per_ms: f64,
+        dt_ms: f64,
+    ) {
+        advance::<_, _, true>(p, iks_scale, y, vt, stim_mv_per_ms, dt_ms);
     }
 }
 
@@ -858,6 +937,76 @@ mod tests {
         for a in [&PAIR_STATE[..], &RL_CA[..], &EULER[..]] {
             assert!(src.contains(&format!("each!({};", list(a))), "{a:?}");
         }
+    }
+
+    /// APD90 (ms) of a ToR-ORd beat stimulated at t = 0 for 1 ms with block steps: every step
+    /// at `dt`, or fine steps for the first `fine_ms` and coarse steps of `coarse_dt` after.
+    fn apd90_with_coarse_steps(ty: CellType, dt: f64, coarse: Option<(f64, f64)>) -> f64 {
+        let m = ToRORd;
+        let p = m.params(ty, Scenario::Healthy);
+        let fine = m.table(dt);
+        let mut y = [0.0; 43];
+        m.initial_state(&p, &mut y);
+        let rest = y[0];
+        let lanes = crate::ionic::LANES;
+        let mut block = vec![0.0; 42 * lanes];
+        for s in 1..43 {
+            block[(s - 1) * lanes] = y[s];
+        }
+        let mut v = [y[0]];
+        let coarse_table = coarse.map(|(c, _)| m.table(c));
+        let (mut t, mut peak) = (0.0, rest);
+        while t < 600.0 {
+            let stim = [if t < 1.0 { 53.0 } else { 0.0 }];
+            let before = v[0];
+            let step = match (coarse, &coarse_table) {
+                (Some((c, fine_ms)), Some(table)) if t >= fine_ms => {
+                    m.step_block_coarse(table, &[p], &[0], &[1.0], &mut v, &stim, &mut block, c);
+                    c
+                }
+                _ => {
+                    m.step_block(&fine, &[p], &[0], &[1.0], &mut v, &stim, &mut block, dt);
+                    dt
+                }
+            };
+            peak = peak.max(v[0]);
+            let level = peak - 0.9 * (peak - rest);
+            if t > 20.0 && before >= level && v[0] < level {
+                // Interpolated within the step, as the tissue's tracking does.
+                return t + step * (before - level) / (before - v[0]);
+            }
+            t += step;
+        }
+        f64::NAN
+    }
+
+    /// The coarse step of multi-rate stepping (0.2 ms after the upstroke, against the fixed
+    /// 0.02 ms step) keeps APD90 within 1.5 ms for every cell type, and stays stable at the
+    /// largest coarse step it allows, where forward Euler on the IKr chain diverges.
+    #[test]
+    fn coarse_step_follows_the_fine_step() {
+        for ty in [CellType::Endo, CellType::Mid, CellType::Epi] {
+            let reference = apd90_with_coarse_steps(ty, 0.02, None);
+            let apd = apd90_with_coarse_steps(ty, 0.02, Some((0.2, 5.0)));
+            eprintln!("{ty:?}: APD90 {apd:.2} ms with 0.2 ms coarse steps, {reference:.2} fixed");
+            assert!(
+                (apd - reference).abs() < 1.5,
+                "{ty:?}: {apd} vs {reference}"
+            );
+            let widest = apd90_with_coarse_steps(ty, 0.02, Some((MAX_COARSE_DT_MS, 5.0)));
+            assert!(widest.is_finite(), "{ty:?} at {MAX_COARSE_DT_MS} ms");
+        }
+        let m = ToRORd;
+        let p = m.params(CellType::Endo, Scenario::Healthy);
+        let mut y = [0.0; 43];
+        m.initial_state(&p, &mut y);
+        for _ in 0..2_000 {
+            m.step(&p, 1.0, &mut y, 0.0, MAX_COARSE_DT_MS);
+        }
+        assert!(
+            !y[0].is_finite() || y.iter().any(|x| !x.is_finite() || x.abs() > 1e3),
+            "the fine step at {MAX_COARSE_DT_MS} ms should diverge: this is why the coarse one exists"
+        );
     }
 
     #[test]
