@@ -485,7 +485,16 @@ impl SolverRun {
             stepping: stepping(&p.string("stepping"), backend)?,
             ..MonodomainConfig::default()
         };
-        let stimuli = stimuli(anatomy, bcl_ms, beats)?;
+        let mut stimuli = stimuli(anatomy, bcl_ms, beats)?;
+        if stage == TissueStage::Infarct {
+            // A healing scar's core has no Purkinje network to fire it, and its inexcitable
+            // cells, held at 120 uA/uF, leave the physiological range.
+            for s in &mut stimuli {
+                s.cells
+                    .retain(|&c| mesh.zone[c as usize] != cardiotwin_solver::Zone::InfarctCore);
+            }
+            stimuli.retain(|s| !s.cells.is_empty());
+        }
         let mut sim =
             cardiotwin_solver_gpu::tissue_solver(backend, &mesh, kind, config, stimuli.clone())
                 .map_err(compute_error)?;
