@@ -219,7 +219,7 @@ fn small_bag() -> Vec<u8> {
 }
 
 fn seeds(target: &str) -> Vec<Vec<u8>> {
-    let data = root().join("../shared/data");
+    let data = root().join("data");
     let mut s = files(&root().join("fuzz/corpus").join(target), "bin");
     match target {
         "messages" => s.extend(message_seeds()),

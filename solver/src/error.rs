@@ -42,6 +42,10 @@ pub enum SolverError {
     NoActionPotential,
     #[error("unknown backend `{0}` (expected cpu or gpu)")]
     UnknownBackend(String),
+    #[error(
+        "stepping {spec:?}: {reason} (expected fixed, multirate, multirate:<coarse ms> or multirate:coarse=<ms>:calm=<mV/ms>:wake=<mV>:still=<mV/ms>)"
+    )]
+    Stepping { spec: String, reason: String },
     /// A device backend could not start or run (no adapter, a limit, a lost device).
     #[error("GPU backend: {0}")]
     Device(String),

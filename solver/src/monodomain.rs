@@ -764,6 +764,9 @@ impl Simulation {
 
     fn track_events(&mut self, t0: f64, dt: f64) -> Result<(), SolverError> {
         let thr = self.config.activation_threshold_mv;
+        // A quiet cell between its coarse updates kept its V this step (no ODE update, no
+        // diffusion row): nothing to track, exactly.
+        let row_steps = self.tissue.row_steps();
         let bad = self
             .v
             .par_chunks(CHUNK)
@@ -776,7 +779,11 @@ impl Simulation {
             .enumerate()
             .filter_map(|(k, ((vc, tc), (ac, rc)))| {
                 let mut first_bad = None;
+                let steps = row_steps.map(|s| &s[k * CHUNK..k * CHUNK + vc.len()]);
                 for i in 0..vc.len() {
+                    if steps.is_some_and(|s| s[i] == 0) {
+                        continue;
+                    }
                     let v = vc[i];
                     if !v.is_finite() {
                         first_bad.get_or_insert(k * CHUNK + i);

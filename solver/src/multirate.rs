@@ -40,6 +40,38 @@ impl Stepping {
             Self::MultiRate(_) => "multirate",
         }
     }
+
+    /// `fixed`, `multirate` (the defaults), `multirate:0.1` (the coarse step, ms) or
+    /// `multirate:coarse=0.2:calm=1.0:wake=1.0:still=0.05`, any of the keys, in any order.
+    pub fn parse(spec: &str) -> Result<Self, SolverError> {
+        let bad = |reason: String| SolverError::Stepping {
+            spec: spec.to_string(),
+            reason,
+        };
+        let mut parts = spec.split(':');
+        match parts.next() {
+            Some("fixed") if spec == "fixed" => Ok(Self::Fixed),
+            Some("multirate") => {
+                let mut m = MultiRate::default();
+                for part in parts {
+                    let (key, value) = part.split_once('=').unwrap_or(("coarse", part));
+                    let value: f64 = value
+                        .parse()
+                        .map_err(|_| bad(format!("{part:?} is not a number")))?;
+                    match key {
+                        "coarse" => m.coarse_dt_ms = value,
+                        "calm" => m.calm_mv_per_ms = value,
+                        "wake" => m.wake_mv = value,
+                        "still" => m.still_mv_per_ms = value,
+                        other => return Err(bad(format!("unknown key {other:?}"))),
+                    }
+                }
+                m.validate().map_err(|e| bad(e.to_string()))?;
+                Ok(Self::MultiRate(m))
+            }
+            _ => Err(bad("unknown mode".into())),
+        }
+    }
 }
 
 /// The multi-rate scheme's tolerances.
@@ -473,6 +505,26 @@ mod tests {
         let mut back = vec![0.0; mesh.len()];
         cells.scatter(&laid_out, &mut back);
         assert_eq!(back, values);
+    }
+
+    #[test]
+    fn stepping_specs_parse_and_bad_ones_are_named() {
+        assert_eq!(Stepping::parse("fixed").ok(), Some(Stepping::Fixed));
+        let Ok(Stepping::MultiRate(m)) = Stepping::parse("multirate:calm=1.5:0.1") else {
+            panic!("multirate:calm=1.5:0.1 parses");
+        };
+        assert_eq!((m.coarse_dt_ms, m.calm_mv_per_ms), (0.1, 1.5));
+        assert_eq!(m.wake_mv, MultiRate::default().wake_mv);
+        for bad in [
+            "fixed:0.1",
+            "multirate:fast",
+            "multirate:calm=-1",
+            "multirate:tol=1",
+            "rk4",
+        ] {
+            let e = Stepping::parse(bad).expect_err(bad).to_string();
+            assert!(e.contains(bad), "{e}");
+        }
     }
 
     #[test]

@@ -83,7 +83,7 @@ pub struct VentricleArgs {
     #[arg(long, default_value = "cpu")]
     pub backend: BackendKind,
     /// CPU: the stepping modes to run, the first the reference (fixed, multirate,
-    /// multirate:<coarse step in ms>).
+    /// multirate:<coarse step in ms>, multirate:coarse=0.2:calm=0.5:wake=1:still=0.05).
     #[arg(long, value_delimiter = ',', default_value = "fixed,multirate")]
     pub stepping: Vec<String>,
     /// CPU: healthy, ischemia-anteroseptal, ... (the sweep's scenario names).

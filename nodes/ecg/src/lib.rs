@@ -90,6 +90,10 @@ pub struct EcgStream {
     scale_factor: f64,
     block_samples: usize,
     potentials: Vec<f64>,
+    /// Frames not yet multiplied: the product runs over up to
+    /// [`LeadFieldMatrix::BLOCK`] frames at once, reading the matrix once for all of them.
+    pending_vm: Vec<f32>,
+    pending_t_ms: Vec<f64>,
     samples: Vec<Vec<f32>>,
     t0_ms: f64,
     n: usize,
@@ -189,7 +193,9 @@ impl EcgStream {
         );
         let n_sets = set_ids.len();
         Ok(Self {
-            potentials: vec![0.0; matrix.rows()],
+            potentials: vec![0.0; matrix.rows() * LeadFieldMatrix::BLOCK],
+            pending_vm: Vec::with_capacity(matrix.cells() * LeadFieldMatrix::BLOCK),
+            pending_t_ms: Vec::with_capacity(LeadFieldMatrix::BLOCK),
             matrix,
             set_ids,
             excluded,
@@ -217,21 +223,51 @@ impl EcgStream {
     }
 
     /// Adds one Vm frame (one sample of every lead of every set); returns a block when one
-    /// is full or the frame is the run's last.
+    /// is full or the frame is the run's last. Frames wait (at most
+    /// [`LeadFieldMatrix::BLOCK`] - 1 of them, never past a block's end) so that one pass over
+    /// the matrix serves several: the product is bound by reading the matrix.
     pub fn push(
         &mut self,
         t_ms: f64,
         vm_mv: &[f32],
         last: bool,
     ) -> Result<Option<EcgBlock>, NodeError> {
+        let cells = self.matrix.cells();
+        if vm_mv.len() != cells {
+            return Err(NodeError::Input {
+                what: "VmFrame".into(),
+                reason: format!("{} values for a mesh of {cells} cells", vm_mv.len()),
+            });
+        }
+        self.pending_vm.extend_from_slice(vm_mv);
+        self.pending_t_ms.push(t_ms);
+        let pending = self.pending_t_ms.len();
+        if pending < LeadFieldMatrix::BLOCK && self.n + pending < self.block_samples && !last {
+            return Ok(None);
+        }
+        let rows = self.matrix.rows();
+        let mut potentials = std::mem::take(&mut self.potentials);
+        potentials.resize(pending * rows, 0.0);
         self.matrix
-            .apply(vm_mv, &mut self.potentials)
+            .apply_samples(&self.pending_vm, &mut potentials)
             .map_err(|e| NodeError::Compute(e.to_string()))?;
-        let leads = self
-            .matrix
-            .twelve_leads(&self.potentials)
-            .map_err(|e| NodeError::Compute(e.to_string()))?;
-        self.push_leads(t_ms, &leads, last)
+        let times = std::mem::take(&mut self.pending_t_ms);
+        self.pending_vm.clear();
+        let mut block = None;
+        for (k, (&t, p)) in times.iter().zip(potentials.chunks(rows)).enumerate() {
+            let leads = self
+                .matrix
+                .twelve_leads(p)
+                .map_err(|e| NodeError::Compute(e.to_string()))?;
+            // Only the last frame can close a block: frames never wait past a block's end.
+            if let Some(b) = self.push_leads(t, &leads, last && k + 1 == pending)? {
+                block = Some(b);
+            }
+        }
+        self.pending_t_ms = times;
+        self.pending_t_ms.clear();
+        self.potentials = potentials;
+        Ok(block)
     }
 
     /// As [`EcgStream::push`] for electrode potentials already formed (`W V`, one per row of
@@ -371,4 +407,89 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         )?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 10 x 6 x 4 slab and two electrode sets well outside it.
+    fn stream(block_samples: i64) -> EcgStream {
+        let mesh = VoxelMesh::cuboid(1.0, [10, 6, 4]).expect("mesh");
+        let set = |id: u32, dx: f64| cardiotwin_msgs::ElectrodeSet {
+            id,
+            name: format!("set{id}"),
+            positions_mm: (0..10)
+                .flat_map(|e| {
+                    let a = f64::from(e) * 0.6;
+                    [
+                        5.0 + dx + 40.0 * a.cos(),
+                        3.0 + 40.0 * a.sin(),
+                        2.0 + 5.0 * a,
+                    ]
+                })
+                .collect(),
+            ..Default::default()
+        };
+        let sets = ElectrodeSets {
+            sets: vec![set(0, 0.0), set(1, 7.0)],
+            ..Default::default()
+        };
+        let mut params = ParamStore::new(KIND, param_specs());
+        params
+            .set("block_samples", &block_samples.into())
+            .expect("block_samples");
+        EcgStream::new(&mesh, &sets, &params).expect("stream")
+    }
+
+    /// A front crossing the slab: sample `k`.
+    fn frame(k: usize) -> Vec<f32> {
+        (0..240)
+            .map(|c| {
+                if c % 10 <= k {
+                    20.0
+                } else {
+                    -85.0 - c as f32 * 0.01
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn frames_wait_for_one_pass_over_the_matrix_and_give_the_per_frame_leads() {
+        let frames = 10;
+        let mut s = stream(4);
+        let mut blocks = Vec::new();
+        for k in 0..frames {
+            if let Some(b) = s.push(k as f64, &frame(k), k + 1 == frames).expect("push") {
+                blocks.push(b);
+            }
+        }
+        // Blocks close at 4, 8 and the last frame, as without waiting.
+        let lens: Vec<u32> = blocks.iter().map(|b| b.n_samples).collect();
+        assert_eq!(lens, [4, 4, 2]);
+        assert!(blocks[2].final_block && !blocks[1].final_block);
+        assert_eq!(blocks[1].t0_ms, 4.0);
+        // Each sample equals the product of its own frame alone.
+        let reference = stream(1);
+        let rows = reference.matrix.rows();
+        for k in 0..frames {
+            let mut p = vec![0.0; rows];
+            reference.matrix.apply(&frame(k), &mut p).expect("apply");
+            let leads = reference.matrix.twelve_leads(&p).expect("leads");
+            let b = &blocks[k / 4];
+            for (si, tl) in leads.iter().enumerate() {
+                for (li, want) in tl.values().iter().enumerate() {
+                    let got = b.lead(si, li).expect("lead")[k % 4];
+                    assert!(
+                        (f64::from(got) - want).abs() < 1e-6,
+                        "sample {k} set {si} lead {li}"
+                    );
+                }
+            }
+        }
+        // A frame of the wrong size is refused, named.
+        let e = s.push(0.0, &[0.0; 3], false).expect_err("3 values");
+        assert!(e.to_string().contains("VmFrame"), "{e}");
+    }
 }

@@ -14,7 +14,7 @@ use cardiotwin_solver::conductivity::Conductivity;
 use cardiotwin_solver::mesh::{CellType, VoxelMesh};
 use cardiotwin_solver::monodomain::{CellModelKind, MonodomainConfig, TissueStage};
 use cardiotwin_solver::stimulus::Stimulus;
-use cardiotwin_solver::{BackendKind, MultiRate, SolverError, Stepping, TissueSolver};
+use cardiotwin_solver::{BackendKind, SolverError, Stepping, TissueSolver};
 
 pub mod prepace;
 
@@ -70,7 +70,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "stepping",
             "multirate",
             AppliesAt::Restart,
-            "cell ODE steps: multirate (blocks of cells away from an upstroke take 0.2 ms steps of an integrator stable there, diffusion keeps dt; ToR-ORd, the one model with such an integrator: other models, and the gpu backend, step every cell every dt) or fixed (every cell every dt: the reference); multirate:0.1 sets the coarse step (ms)",
+            "cell ODE steps: multirate (blocks of cells away from an upstroke take 0.2 ms steps of an integrator stable there, diffusion keeps dt; ToR-ORd, the one model with such an integrator: other models, and the gpu backend, step every cell every dt) or fixed (every cell every dt: the reference); multirate:0.1 sets the coarse step (ms), multirate:coarse=0.2:calm=0.5:wake=1:still=0.05 every tolerance",
         ),
         ParamSpec::f64(
             "frame_interval_ms",
@@ -172,39 +172,16 @@ fn stage(name: &str) -> Result<TissueStage, NodeError> {
     }
 }
 
-/// The `stepping` parameter: fixed, multirate or multirate:<coarse step in ms>; the gpu
-/// backend steps every cell every dt.
+/// The `stepping` parameter ([`Stepping::parse`]); the gpu backend steps every cell every dt.
 fn stepping(name: &str, backend: BackendKind) -> Result<Stepping, NodeError> {
-    let bad = |reason: String| NodeError::Input {
+    let stepping = Stepping::parse(name).map_err(|e| NodeError::Input {
         what: "parameter stepping".into(),
-        reason,
-    };
-    let (mode, coarse) = match name.split_once(':') {
-        Some((mode, dt)) => (
-            mode,
-            Some(dt.parse::<f64>().map_err(|_| {
-                bad(format!(
-                    "{name:?}: the coarse step after ':' is a number of ms"
-                ))
-            })?),
-        ),
-        None => (name, None),
-    };
-    match (mode, backend) {
-        ("fixed", _) if coarse.is_none() => Ok(Stepping::Fixed),
-        ("multirate", BackendKind::Gpu) => Ok(Stepping::Fixed),
-        ("multirate", BackendKind::Cpu) => {
-            let mut m = MultiRate::default();
-            if let Some(c) = coarse {
-                m.coarse_dt_ms = c;
-            }
-            m.validate().map_err(|e| bad(format!("{name:?}: {e}")))?;
-            Ok(Stepping::MultiRate(m))
-        }
-        _ => Err(bad(format!(
-            "{name:?}: expected fixed, multirate or multirate:<coarse step, ms>"
-        ))),
-    }
+        reason: e.to_string(),
+    })?;
+    Ok(match backend {
+        BackendKind::Gpu => Stepping::Fixed,
+        BackendKind::Cpu => stepping,
+    })
 }
 
 fn model(name: &str) -> Result<CellModelKind, NodeError> {

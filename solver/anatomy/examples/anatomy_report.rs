@@ -3,7 +3,7 @@
 //! (with its electrode sets) for ParaView.
 //!
 //! `cargo run -p cardiotwin-anatomy --example anatomy_report -- [spacing_mm] [out_dir]`
-//! (run from the workspace; the data is read from `../shared/data` beside the checkout).
+//! (run from the workspace; the data is read from the repository's `data/`).
 
 use cardiotwin_anatomy::dti::Dti004;
 use cardiotwin_anatomy::infarct::{self, InfarctLocation, InfarctRequest, Stage};
@@ -13,7 +13,7 @@ use cardiotwin_anatomy::{AnatomyError, Heart, ParametricSpec, Sex};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data");
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data");
 
 fn report(name: &str, heart: &Heart, seconds: f64, out: Option<&Path>) -> Result<(), AnatomyError> {
     let mut h = heart.clone();

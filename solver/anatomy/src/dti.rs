@@ -1,4 +1,4 @@
-//! Import of the DTI004 subject (`shared/data/dti004`, Camps et al. 2024, MIT): the nodes of a
+//! Import of the DTI004 subject (`data/dti004`, Camps et al. 2024, MIT): the nodes of a
 //! tetrahedral biventricular mesh in cm with per-node fibres, sheets, normals and Cobiveco
 //! coordinates, the LV / RV endocardial node lists and the ten electrodes, all in one scanner
 //! frame (x left, y posterior, z superior). The tetrahedra are not in the data, so the

@@ -8,7 +8,7 @@
 //! - [`parametric`]: a *parametric* truncated-ellipsoid biventricle (no patient data; its
 //!   dimensions come from the paper's supplement Table 1 statistics) and a seeded cohort
 //!   generator;
-//! - [`dti`]: the real DTI004 point cloud of `shared/data/dti004` with its ten electrodes;
+//! - [`dti`]: the real DTI004 point cloud of `data/dti004` with its ten electrodes;
 //! - [`vtp`]: a closed biventricular surface in VTK XML PolyData (`cobiveco-geo1/heart.vtp`).
 //!
 //! [`infarct`] places anteroseptal / inferolateral zones by coordinates, [`electrodes`] holds the

@@ -7,7 +7,7 @@ use cardiotwin_anatomy::math;
 use cardiotwin_anatomy::vtp::VtpSurface;
 use cardiotwin_anatomy::{Heart, ParametricSpec, Sex};
 
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data");
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data");
 
 /// Mean position, in the cardiac frame (X right-to-left ventricle, Y toward the inferior wall,
 /// Z apex to base), of the cells selected.

@@ -9,10 +9,7 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 fn data_dir() -> PathBuf {
-    PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/dti004"
-    ))
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/dti004"))
 }
 
 fn subject() -> &'static Dti004 {

@@ -9,7 +9,7 @@ use std::time::Instant;
 fn path() -> PathBuf {
     PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/cobiveco-geo1/heart.vtp"
+        "/../../data/cobiveco-geo1/heart.vtp"
     ))
 }
 

@@ -1,5 +1,5 @@
 //! WFDB reading (headers, format 212 and 16, MIT annotations) on synthetic bytes and on the
-//! eight QT Database records in shared/data/qtdb-dev, and the validation of the noise-aware
+//! eight QT Database records in data/qtdb-dev, and the validation of the noise-aware
 //! delineator against the first cardiologist's annotations (.q1c).
 
 use std::path::PathBuf;
@@ -16,10 +16,7 @@ const RECORDS: [&str; 8] = [
 ];
 
 fn qtdb() -> PathBuf {
-    PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/qtdb-dev"
-    ))
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/qtdb-dev"))
 }
 
 fn record(name: &str) -> Record {
