@@ -1,4 +1,4 @@
-//! The message types of the data flow (design.md): one per topic family.
+//! The message types of the data flow (the README's diagram): one per topic family.
 
 use crate::codec::{CdrStruct, cdr_struct, message};
 

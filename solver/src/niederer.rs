@@ -1,5 +1,5 @@
 //! The Niederer et al. 2011 N-version benchmark (Phil Trans R Soc A 369:4331) as specified in
-//! science.md: a 20 x 7 x 3 mm slab with fibres along x, ten Tusscher 2006 epicardial cells
+//! docs/science.md: a 20 x 7 x 3 mm slab with fibres along x, ten Tusscher 2006 epicardial cells
 //! from the model's initial state, a 1.5 mm corner-cube stimulus of 50 000 uA/cm^3 for 2 ms,
 //! activation at the first 0 mV crossing, reported at the points P1..P9.
 

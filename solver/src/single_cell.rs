@@ -416,7 +416,7 @@ mod tests {
         ));
     }
 
-    /// ten Tusscher 2006 epi at 1 Hz against science.md's (computed) steady state: APD90 ~301
+    /// ten Tusscher 2006 epi at 1 Hz against docs/science.md's (computed) steady state: APD90 ~301
     /// ms, RMP ~-85.4 mV, Vpeak ~38 mV, dV/dt max ~375 V/s. 30 beats from the CellML initial
     /// state (already close to steady state) at dt = 0.02 ms. Tolerances: APD90 3% (short
     /// pacing leaves slow Na_i/K_i drift of a few ms), RMP 1 mV, Vpeak 3 mV, dV/dt 15%
@@ -504,7 +504,7 @@ mod torord_tests {
         run_single_cell(spec, scenario, 1000.0, 20, 0.02).expect("runs")
     }
 
-    /// ToR-ORd 1 Hz APD90 vs science.md's (computed, 200 beats, fkatp CellML): endo 271, mid
+    /// ToR-ORd 1 Hz APD90 vs docs/science.md's (computed, 200 beats, fkatp CellML): endo 271, mid
     /// 330, epi 238 ms; RMP endo -88.9 mV. 20 beats from the CellML initial states (which are
     /// the authors' steady states) at dt = 0.02 ms: tolerance 3% on APD90 (slow drift left by
     /// short pacing and forward Euler on V; measured: endo 271, mid 327, epi 239) and 0.5 mV on

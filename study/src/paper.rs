@@ -1,4 +1,4 @@
-//! The paper's headline numbers (science.md section 7; the paper's Results and Supplementary
+//! The paper's headline numbers (docs/science.md section 7; the paper's Results and Supplementary
 //! Tables 3-5) set beside what this run obtained.
 
 use cardiotwin_node_control::Scenario;
@@ -163,25 +163,25 @@ pub fn comparison(a: &Analysis) -> Vec<ComparisonRow> {
             quantity: "Healthy QRSd, mean over leads, female".into(),
             paper: "71.6 ± 6.8 ms".into(),
             this_run: ms(lead_mean(Scenario::Healthy, "F")),
-            source: "Results; science.md 7",
+            source: "Results; docs/science.md 7",
         },
         ComparisonRow {
             quantity: "Healthy QRSd, mean over leads, male".into(),
             paper: "79.7 ± 9.3 ms".into(),
             this_run: ms(lead_mean(Scenario::Healthy, "M")),
-            source: "Results; science.md 7",
+            source: "Results; docs/science.md 7",
         },
         ComparisonRow {
             quantity: "Infarct QRSd in V3, female (both locations)".into(),
             paper: "93.8 ± 12.3 ms".into(),
             this_run: ms(pooled(a, is_infarct, "F", "V3", Biomarker::QrsDurationMs)),
-            source: "Results; science.md 7",
+            source: "Results; docs/science.md 7",
         },
         ComparisonRow {
             quantity: "Infarct QRSd in V3, male (both locations)".into(),
             paper: "103.2 ± 11.1 ms".into(),
             this_run: ms(pooled(a, is_infarct, "M", "V3", Biomarker::QrsDurationMs)),
-            source: "Results; science.md 7",
+            source: "Results; docs/science.md 7",
         },
         ComparisonRow {
             quantity: "Infarcted anatomies with max QRSd > 100 ms, female".into(),
@@ -211,13 +211,13 @@ pub fn comparison(a: &Analysis) -> Vec<ComparisonRow> {
             quantity: "Anteroseptal ischemia, ST in V4, female".into(),
             paper: "0.185 mV".into(),
             this_run: mv(pooled(a, |s| s == Scenario::IschemiaAnteroseptal, "F", "V4", Biomarker::StMv)),
-            source: "science.md 7",
+            source: "docs/science.md 7",
         },
         ComparisonRow {
             quantity: "Anteroseptal ischemia, ST in V4, male".into(),
             paper: "0.332 mV".into(),
             this_run: mv(pooled(a, |s| s == Scenario::IschemiaAnteroseptal, "M", "V4", Biomarker::StMv)),
-            source: "science.md 7",
+            source: "docs/science.md 7",
         },
         ComparisonRow {
             quantity: "Ischemic subjects whose STEMI diagnosis position alone changes, female".into(),

@@ -233,7 +233,7 @@ fn demo_runs_the_study_pipeline_end_to_end() {
     demo_ecgs_are_clinical(&repo_root().join("bags/demo-sweep/jobs"));
 }
 
-/// The demo's ECGs against clinical and published values (issue 21; science.md 4 and 7):
+/// The demo's ECGs against clinical and published values (issue 21; docs/science.md 4 and 7):
 /// healthy QRS 70-100 ms with the female shorter (paper: 71.6 vs 79.7 ms), V2-V4 QRS 0.8-3 mV
 /// peak to peak in the named clinical scale, the sign checks of a normal activation, no
 /// STEMI in a healthy heart, and in anteroseptal ischemia ST elevation of 0.1-0.5 mV in V2-V4

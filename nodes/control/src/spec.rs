@@ -10,7 +10,7 @@ use serde_json::{Map, Value};
 
 use crate::SweepError;
 
-/// The study's electrophysiology scenarios (science.md section 1).
+/// The study's electrophysiology scenarios (docs/science.md section 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Scenario {

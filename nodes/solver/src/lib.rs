@@ -464,11 +464,14 @@ impl SolverRun {
         };
         let mut stimuli = stimuli(anatomy, bcl_ms, beats)?;
         if stage == TissueStage::Infarct {
-            // A healing scar's core has no Purkinje network to fire it, and its inexcitable
-            // cells, held at 120 uA/uF, leave the physiological range.
+            // The Purkinje schedule drives every endocardial cell at 120 uA/uF for 2 ms; a
+            // healing infarct's cells (core and border zone: INa x0.4, IK1 x0.6, Ito off) held
+            // there leave the physiological range (V non-finite about 33 ms into the beat, fixed
+            // step too: core cells at 2 mm, border-zone cells at 1 mm). The infarct fills by
+            // conduction from the healthy tissue around it; every zone cell must activate.
             for s in &mut stimuli {
                 s.cells
-                    .retain(|&c| mesh.zone[c as usize] != cardiotwin_solver::Zone::InfarctCore);
+                    .retain(|&c| mesh.zone[c as usize] == cardiotwin_solver::Zone::Healthy);
             }
             stimuli.retain(|s| !s.cells.is_empty());
         }

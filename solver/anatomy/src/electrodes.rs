@@ -1,7 +1,7 @@
 //! The ten ECG electrodes, their standard placement, the 42 study transforms and the
 //! electrode-infarct geometry the paper regresses on.
 //!
-//! Frame (science.md section 2): torso x toward the patient's left, y posterior, z superior, mm,
+//! Frame (docs/science.md section 2): torso x toward the patient's left, y posterior, z superior, mm,
 //! right-handed; electrode positions are absolute in the heart's frame (the frame of its cell
 //! centres), so offsets "from the heart centre" are added to [`crate::Heart::centre_mm`].
 
@@ -67,7 +67,7 @@ impl Transform {
     /// `R0 = R(a, b, g)` (SM1.2 Euler angles), the transformed heart has `R(a + da, b + db,
     /// g + dg)` and this returns `R(a + da, b + db, g + dg) R0^T`. A pure spin is a rotation
     /// about torso z, a pure verticality change one about x' = Rz(a) x, a pure tilt one about
-    /// the heart's long axis (science.md section 2). Refused if an angle (its own or the
+    /// the heart's long axis (docs/science.md section 2). Refused if an angle (its own or the
     /// orientation's) or the translation is not finite; for finite angles the determinant is +1
     /// (asserted: a product of rotations, never a reflection).
     pub fn rotation(&self, orientation: &CardiacOrientation) -> Result<Mat3, AnatomyError> {
@@ -111,7 +111,7 @@ impl Transform {
     }
 }
 
-/// The 42 transforms of the study (paper Methods, science.md section 2), in the order of their
+/// The 42 transforms of the study (paper Methods, docs/science.md section 2), in the order of their
 /// numbers 1..=42 (0 is the baseline): x translations -30..30 mm in 10 mm steps (6, no zero),
 /// anterior (-y) 10, 20, 30 mm, posterior (+y) 5, 10, 15 mm, z translations -30..30 mm (6),
 /// then spin, verticality and tilt -20..20 deg in 5 deg steps (8 each). Names like

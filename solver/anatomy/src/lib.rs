@@ -16,7 +16,7 @@
 //! legacy VTK file for ParaView.
 //!
 //! Frames: all positions are mm in one right-handed frame per heart, the torso / scanner frame
-//! of science.md (x toward the patient's left, y posterior, z superior). Cell centres
+//! of docs/science.md (x toward the patient's left, y posterior, z superior). Cell centres
 //! ([`VoxelMesh::centre_mm`]) and electrode positions share it, so the pseudo-ECG can use both
 //! directly.
 

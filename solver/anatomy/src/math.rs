@@ -86,7 +86,7 @@ pub fn column(m: &Mat3, c: usize) -> Vec3 {
     [m[0][c], m[1][c], m[2][c]]
 }
 
-/// Cardiac orientation matrix of science.md section 2 from the three Euler angles (degrees):
+/// Cardiac orientation matrix of docs/science.md section 2 from the three Euler angles (degrees):
 /// `R = Rz(spin) Rx'(verticality) Rl(tilt)`, which as plain matrices is the intrinsic z-x-z
 /// product `Rz(a) Rx(b) Rz(g)`. Its columns are the cardiac X (right to left ventricle in the
 /// short-axis plane), Y = Z x X and Z (long axis, apex to base) in torso coordinates.

@@ -97,7 +97,7 @@ fn rotations_are_proper_about_the_published_axes() {
             );
         }
     }
-    // Signs (science.md): +spin turns an anterior apex to the left, +verticality tips it down.
+    // Signs (docs/science.md): +spin turns an anterior apex to the left, +verticality tips it down.
     let o = CardiacOrientation::from_angles(41.4, -63.4, -21.2);
     let apex = math::scale(o.long_axis(), -1.0);
     let spun = math::mat_vec(

@@ -1,6 +1,6 @@
 //! Clinical signal library of cardiotwin: reads ECGs (CSV, WFDB), delineates each lead of a
 //! beat following Smith et al. SM1.6, and applies the ST-elevation rules of the Fourth
-//! Universal Definition of Myocardial Infarction (science.md section 6, issue 7).
+//! Universal Definition of Myocardial Infarction (docs/science.md section 6, issue 7).
 //!
 //! Everything works on in-memory text and bytes; `read_*` helpers add file paths to errors.
 //! Times are ms, amplitudes mV; the delineator runs at 1 kHz and resamples other rates.

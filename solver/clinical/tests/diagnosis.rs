@@ -1,5 +1,5 @@
 //! The diagnosis rules case by case, on both sides of every cut-point (Fourth Universal
-//! Definition 2018; Smith et al. SM1.7 for the simplified rule; science.md section 6).
+//! Definition 2018; Smith et al. SM1.7 for the simplified rule; docs/science.md section 6).
 
 use std::collections::BTreeMap;
 

@@ -1,6 +1,6 @@
 //! The ten electrodes of the standard twelve-lead ECG and a set of their positions.
 //!
-//! Positions are in mm in the frame of the heart mesh (science.md section 2: x toward the
+//! Positions are in mm in the frame of the heart mesh (docs/science.md section 2: x toward the
 //! patient's left, y posterior, z superior). The order RA, LA, LL, RL, V1..V6 is fixed: it is
 //! the row order inside a [`crate::LeadFieldMatrix`] set and the order of the potentials that
 //! [`crate::TwelveLead::from_electrodes`] takes.

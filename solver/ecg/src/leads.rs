@@ -1,4 +1,4 @@
-//! The twelve standard leads from the ten electrode potentials (science.md section 3), and the
+//! The twelve standard leads from the ten electrode potentials (docs/science.md section 3), and the
 //! scale that says what unit the numbers are in.
 
 use std::f64::consts::PI;

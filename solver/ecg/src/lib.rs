@@ -1,5 +1,5 @@
 //! Pseudo-ECGs for cardiotwin: lead fields over the solver's voxel mesh and the twelve
-//! standard leads (science.md sections 3 and 4).
+//! standard leads (docs/science.md sections 3 and 4).
 //!
 //! The pseudo-ECG of an electrode at `x_e` in an infinite homogeneous torso of conductivity
 //! `sigma_b` is

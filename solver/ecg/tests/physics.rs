@@ -1,4 +1,4 @@
-//! Physics checks of the pseudo-ECG against closed forms and known signs (science.md 3-4).
+//! Physics checks of the pseudo-ECG against closed forms and known signs (docs/science.md 3-4).
 //!
 //! Frame: mm, x toward the patient's left, y posterior, z superior; Vm in mV; S/m.
 
@@ -279,7 +279,7 @@ fn cup() -> Cup {
 }
 
 /// Electrodes in the heart-centred frame (x left, y posterior, z superior), mm; V6 and RL from
-/// the supplement's Table 1 offsets (science.md 3), the others at their usual torso sites.
+/// the supplement's Table 1 offsets (docs/science.md 3), the others at their usual torso sites.
 fn standard_set() -> ElectrodeSet {
     let mut p = [[0.0; 3]; ELECTRODES_PER_SET];
     p[Electrode::RA.index()] = [-190.0, 0.0, 200.0];
@@ -296,7 +296,7 @@ fn standard_set() -> ElectrodeSet {
 }
 
 /// Apex-first (endocardial) activation of the cup gives the normal QRS polarities: positive in
-/// II, V5 and V6, negative in aVR (science.md 4). "Positive QRS" = the largest-magnitude
+/// II, V5 and V6, negative in aVR (docs/science.md 4). "Positive QRS" = the largest-magnitude
 /// deflection and the net area both positive.
 #[test]
 fn apex_first_activation_gives_positive_ii_v5_v6_and_negative_avr() {

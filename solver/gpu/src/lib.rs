@@ -7,7 +7,7 @@
 //!
 //! Precision, per variable (evidence in `tests/agreement.rs`):
 //! - arithmetic is f32 (every GPU has it at full rate; naga's f64 transcendental functions
-//!   are not trustworthy, stack-notes);
+//!   are not trustworthy: `exp` of f64 is wrongly lowered);
 //! - V and the concentrations (and CaMKII) are stored as two f32 words, hi + lo, and updated
 //!   with an error-free sum: their per-step changes are 1e-7 of their value and vanish in a
 //!   single f32, so Na_i and K_i would drift (measured with `GpuOptions::compensated` off);
