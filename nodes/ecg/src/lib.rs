@@ -225,7 +225,7 @@ impl EcgStream {
     /// Adds one Vm frame (one sample of every lead of every set); returns a block when one
     /// is full or the frame is the run's last. Frames wait (at most
     /// [`LeadFieldMatrix::BLOCK`] - 1 of them, never past a block's end) so that one pass over
-    /// the matrix serves several: the product is bound by reading the matrix.
+    /// the matrix serves several frames.
     pub fn push(
         &mut self,
         t_ms: f64,
