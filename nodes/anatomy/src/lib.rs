@@ -37,6 +37,14 @@ pub fn param_specs() -> Vec<ParamSpec> {
             AppliesAt::NextStep,
             "fraction of the myocardium in the zone (core + border)",
         ),
+        ParamSpec::f64(
+            "infarct_purkinje_speed",
+            InfarctRequest::INFARCT_PURKINJE_SPEED_FRACTION,
+            "",
+            (Some(0.0), Some(1.0)),
+            AppliesAt::NextStep,
+            "Purkinje-like schedule through a healing infarct, as a fraction of its healthy speed (the infarct tissue's conduction velocity over the healthy one); 0 leaves the infarct out of the schedule",
+        ),
         ParamSpec::string(
             "subject",
             "female",
@@ -166,7 +174,10 @@ pub fn build_heart(params: &ParamStore) -> Result<Heart, NodeError> {
         };
         let zone = cardiotwin_anatomy::infarct::apply(
             &mut heart,
-            &InfarctRequest::new(location, stage, params.f64("zone_fraction")),
+            &InfarctRequest {
+                purkinje_speed_fraction: params.f64("infarct_purkinje_speed"),
+                ..InfarctRequest::new(location, stage, params.f64("zone_fraction"))
+            },
         )
         .map_err(|e| err(&e))?;
         tracing::info!(

@@ -236,6 +236,34 @@ fn stimuli(anatomy: &Anatomy, bcl_ms: f64, beats: u32) -> Result<Vec<Stimulus>, 
         .collect())
 }
 
+/// A healing infarct's cells on the Purkinje-like schedule (subendocardial Purkinje fibres
+/// survive infarction; the anatomy slows the schedule through the zone) are stimulated at the
+/// amplitude their steady states were paced with, the model authors' single-cell stimulus
+/// (ToR-ORd: 53 uA/uF), for the schedule's 2 ms. At the schedule's 120 uA/uF, with their
+/// neighbours stimulated at nearly the same time and so no sink, infarct cells (core and border
+/// zone: INa x0.4, IK1 x0.6, Ito off) leave the physiological range (V non-finite about 33 ms
+/// into the beat, fixed step too).
+fn zone_pacing_stimuli(stimuli: &mut Vec<Stimulus>, mesh: &VoxelMesh, kind: CellModelKind) {
+    let (amplitude, _) = cardiotwin_solver::single_cell::pacing_stimulus(kind);
+    let mut zone_stimuli = Vec::new();
+    for s in stimuli.iter_mut() {
+        let (healthy, zone): (Vec<u32>, Vec<u32>) = s
+            .cells
+            .iter()
+            .partition(|&&c| mesh.zone[c as usize] == cardiotwin_solver::Zone::Healthy);
+        if !zone.is_empty() {
+            zone_stimuli.push(Stimulus {
+                cells: zone,
+                amplitude,
+                ..s.clone()
+            });
+        }
+        s.cells = healthy;
+    }
+    stimuli.append(&mut zone_stimuli);
+    stimuli.retain(|s| !s.cells.is_empty());
+}
+
 /// Where a run's inline ECG comes from: on a device backend `W V` is formed where V is and
 /// only one potential per electrode comes back; otherwise V is read back and multiplied here.
 #[derive(Debug)]
@@ -464,16 +492,7 @@ impl SolverRun {
         };
         let mut stimuli = stimuli(anatomy, bcl_ms, beats)?;
         if stage == TissueStage::Infarct {
-            // The Purkinje schedule drives every endocardial cell at 120 uA/uF for 2 ms; a
-            // healing infarct's cells (core and border zone: INa x0.4, IK1 x0.6, Ito off) held
-            // there leave the physiological range (V non-finite about 33 ms into the beat, fixed
-            // step too: core cells at 2 mm, border-zone cells at 1 mm). The infarct fills by
-            // conduction from the healthy tissue around it; every zone cell must activate.
-            for s in &mut stimuli {
-                s.cells
-                    .retain(|&c| mesh.zone[c as usize] == cardiotwin_solver::Zone::Healthy);
-            }
-            stimuli.retain(|s| !s.cells.is_empty());
+            zone_pacing_stimuli(&mut stimuli, &mesh, kind);
         }
         let mut sim =
             cardiotwin_solver_gpu::tissue_solver(backend, &mesh, kind, config, stimuli.clone())
@@ -707,4 +726,45 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         },
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cardiotwin_solver::Zone;
+
+    #[test]
+    fn infarct_cells_on_the_schedule_are_paced_at_the_single_cell_amplitude() {
+        let mut mesh = VoxelMesh::cuboid(1.0, [4, 1, 1]).expect("mesh");
+        mesh.zone[1] = Zone::BorderZone;
+        mesh.zone[2] = Zone::InfarctCore;
+        let at = |cells: Vec<u32>, start_ms: f64| Stimulus {
+            cells,
+            start_ms,
+            duration_ms: STIMULUS_MS,
+            amplitude: STIMULUS_UA_PER_UF,
+            period_ms: 1000.0,
+            beats: 1,
+        };
+        let mut stimuli = vec![at(vec![0, 1], 0.0), at(vec![2], 5.0), at(vec![3], 9.0)];
+        zone_pacing_stimuli(&mut stimuli, &mesh, CellModelKind::ToRORd);
+        let (single_cell, _) =
+            cardiotwin_solver::single_cell::pacing_stimulus(CellModelKind::ToRORd);
+        let mut seen: Vec<(u32, f64, f64)> = stimuli
+            .iter()
+            .flat_map(|s| s.cells.iter().map(|&c| (c, s.start_ms, s.amplitude)))
+            .collect();
+        seen.sort_by_key(|v| v.0);
+        assert_eq!(
+            seen,
+            vec![
+                (0, 0.0, STIMULUS_UA_PER_UF),
+                (1, 0.0, single_cell),
+                (2, 5.0, single_cell),
+                (3, 9.0, STIMULUS_UA_PER_UF),
+            ]
+        );
+        assert!(stimuli.iter().all(|s| !s.cells.is_empty()));
+        assert!(stimuli.iter().all(|s| s.duration_ms == STIMULUS_MS));
+    }
 }

@@ -155,7 +155,7 @@ pub fn apply_rules_and_sites(
     let layer = endocardial_layer(mesh, uvc, rules);
     set_tissue(mesh, uvc, rules, &layer);
     let sites = place_activation_sites(mesh, uvc, &standard_activation_sites(), &layer)?;
-    let schedule = purkinje_schedule(mesh, uvc, &sites, rules.activation, &layer);
+    let schedule = purkinje_schedule(mesh, uvc, &sites, rules.activation, &layer, None);
     Ok((sites, schedule))
 }
 
@@ -341,13 +341,16 @@ pub const SCHEDULE_RESOLUTION_MS: f64 = 0.25;
 /// The Purkinje-like schedule: geodesic distance from each ventricle's root sites (Dijkstra
 /// over the 26-neighbourhood of the ventricle's own cells, edge length the distance between
 /// centres), time = the nearest root's time + distance / speed, for every endocardial-layer
-/// cell with `ab <= max_ab`. `None` for [`EndocardialActivation::FastLayer`].
-pub fn purkinje_schedule(
+/// cell with `ab <= max_ab`. `speed_scale`, one per cell, multiplies the speed where the
+/// network runs through remodelled tissue (an edge takes the mean of its two cells'); `None`
+/// is 1 everywhere. `None` for [`EndocardialActivation::FastLayer`].
+pub(crate) fn purkinje_schedule(
     mesh: &VoxelMesh,
     uvc: &Uvc,
     sites: &[ActivationSite],
     activation: EndocardialActivation,
     layer: &[bool],
+    speed_scale: Option<&[f64]>,
 ) -> Option<StimulusSchedule> {
     let EndocardialActivation::Purkinje {
         speed_m_per_s,
@@ -403,6 +406,10 @@ pub fn purkinje_schedule(
                 continue;
             }
             let m = m as usize;
+            let cost = match speed_scale {
+                Some(k) => cost / (0.5 * (k[c] + k[m])),
+                None => cost,
+            };
             if t + cost < time[m] {
                 time[m] = t + cost;
                 heap.push(std::cmp::Reverse((OrdF64(t + cost), m)));

@@ -52,12 +52,30 @@ pub struct InfarctRequest {
     /// Ellipse semi-axes at scale 1 in (ab, rt) units; only their ratio matters.
     pub shape_ab: f64,
     pub shape_rt: f64,
+    /// Purkinje-like schedule ([`crate::EndocardialActivation::Purkinje`]) in a healing infarct:
+    /// its speed through core and border zone over the healthy speed; 0 leaves the zone's
+    /// cells out of the schedule (they activate by conduction from the tissue around them).
+    /// Ignored in acute ischemia: the paper keeps that tissue's conductivity, and its cables
+    /// conduct about as healthy ones do (0.595 against 0.542 m/s at 0.5 mm).
+    pub purkinje_speed_fraction: f64,
 }
 
 impl InfarctRequest {
     /// The paper's zone: 16% of the myocardium (Discussion: "transmural ischemia affecting 16%
     /// of the myocardium").
     pub const PAPER_FRACTION: f64 = 0.16;
+
+    /// The paper's fast endocardial layer is x4 the conductivity of the tissue it lies in, and
+    /// in a healing infarct that tissue conducts at 0.43 of the healthy speed: ToR-ORd cables
+    /// at the paper's 0.5 mm, with its conductivities and its infarct remodelling (half the
+    /// conductivity, INa x0.4), conduct at 0.233 against 0.542 m/s along the fibres (the solver's
+    /// calibration log; both border zone and core). A layer of that tissue conducts at the same
+    /// fraction of the healthy layer's speed, so the schedule standing in for it does too.
+    /// Measured at 1 mm on the quick study's first matched pair (female / male, V3, baseline
+    /// placement): infarct QRS 95 / 104 ms at this fraction, 128 / 137 ms with the zone left
+    /// out of the schedule, 73 / 80 ms (no prolongation) at the healthy speed; the paper's
+    /// 93.8 / 103.2 ms.
+    pub const INFARCT_PURKINJE_SPEED_FRACTION: f64 = 0.43;
 
     pub fn new(location: InfarctLocation, stage: Stage, fraction: f64) -> Self {
         Self {
@@ -67,6 +85,7 @@ impl InfarctRequest {
             core_share: 0.7,
             shape_ab: 1.0,
             shape_rt: 0.45,
+            purkinje_speed_fraction: Self::INFARCT_PURKINJE_SPEED_FRACTION,
         }
     }
 }
@@ -99,8 +118,17 @@ fn eligible(heart: &Heart, c: usize) -> bool {
 
 /// Places the zone, sets `mesh.zone` (others reset to healthy) and, for [`Stage::Infarct`],
 /// conductivity 0.5 (absolute: infarcted endocardium loses the fast layer) in core and border
-/// zone; conductivity elsewhere is restored from the heart's tissue rules.
+/// zone; conductivity elsewhere is restored from the heart's tissue rules, and the
+/// Purkinje-like schedule is made anew through the zone
+/// ([`InfarctRequest::purkinje_speed_fraction`]).
 pub fn apply(heart: &mut Heart, req: &InfarctRequest) -> Result<InfarctZone, AnatomyError> {
+    AnatomyError::check_range(
+        "purkinje_speed_fraction",
+        req.purkinje_speed_fraction,
+        0.0,
+        1.0,
+        "the infarct's Purkinje speed over the healthy one, 0 (none) to 1",
+    )?;
     let zone = locate(heart, req)?;
     crate::fields::apply_tissue_rules(&mut heart.mesh, &heart.uvc, &heart.tissue_rules);
     heart.mesh.zone.iter_mut().for_each(|z| *z = Zone::Healthy);
@@ -115,7 +143,40 @@ pub fn apply(heart: &mut Heart, req: &InfarctRequest) -> Result<InfarctZone, Ana
             heart.mesh.conductivity_scale[c as usize] = 0.5;
         }
     }
+    reschedule(heart, req);
     Ok(zone)
+}
+
+/// The Purkinje-like schedule through the zone as `req` says (healthy where it is not an
+/// infarct), so that a heart given another zone, or none, gets its own schedule back.
+fn reschedule(heart: &mut Heart, req: &InfarctRequest) {
+    let infarct = req.stage == Stage::Infarct;
+    let fraction = req.purkinje_speed_fraction;
+    let in_zone = |c: usize| heart.mesh.zone[c] != Zone::Healthy;
+    let speed: Option<Vec<f64>> = (infarct && fraction > 0.0).then(|| {
+        (0..heart.mesh.len())
+            .map(|c| if in_zone(c) { fraction } else { 1.0 })
+            .collect()
+    });
+    let layer = crate::fields::endocardial_layer(&heart.mesh, &heart.uvc, &heart.tissue_rules);
+    let mut schedule = crate::fields::purkinje_schedule(
+        &heart.mesh,
+        &heart.uvc,
+        &heart.activation_sites,
+        heart.tissue_rules.activation,
+        &layer,
+        speed.as_deref(),
+    );
+    if let Some(s) = schedule.as_mut().filter(|_| infarct && fraction == 0.0) {
+        let (cells, times): (Vec<u32>, Vec<f32>) = s
+            .cells
+            .iter()
+            .zip(&s.times_ms)
+            .filter(|(c, _)| !in_zone(**c as usize))
+            .unzip();
+        (s.cells, s.times_ms) = (cells, times);
+    }
+    heart.stimulus_schedule = schedule;
 }
 
 /// Finds the zone without changing the heart.

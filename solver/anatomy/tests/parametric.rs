@@ -353,6 +353,74 @@ fn infarct_fraction_matches_request_in_both_locations() {
     );
 }
 
+/// A healing infarct slows the Purkinje-like schedule through it (or leaves it out), acute
+/// ischemia does not, and the healthy tissue's schedule is the heart's own either way.
+#[test]
+fn the_schedule_runs_slower_through_a_healing_infarct() {
+    let own = female_2mm();
+    let times = |h: &Heart| -> std::collections::HashMap<u32, f32> {
+        let s = h.stimulus_schedule.as_ref().expect("schedule");
+        s.cells
+            .iter()
+            .copied()
+            .zip(s.times_ms.iter().copied())
+            .collect()
+    };
+    let healthy = times(own);
+    let with = |stage, fraction| {
+        let mut h = own.clone();
+        let req = InfarctRequest {
+            purkinje_speed_fraction: fraction,
+            ..InfarctRequest::new(InfarctLocation::Anteroseptal, stage, 0.16)
+        };
+        infarct::apply(&mut h, &req).expect("zone");
+        let t = times(&h);
+        (h, t)
+    };
+    let zone_of = |h: &Heart, c: u32| h.mesh.zone[c as usize] != Zone::Healthy;
+    let (ischemic, t_ischemic) = with(Stage::AcuteIschemia, 0.43);
+    assert_eq!(t_ischemic, healthy, "acute ischemia keeps the schedule");
+    let (slowed, t_slowed) = with(
+        Stage::Infarct,
+        InfarctRequest::INFARCT_PURKINJE_SPEED_FRACTION,
+    );
+    let zone_cells: Vec<u32> = t_slowed
+        .keys()
+        .copied()
+        .filter(|&c| zone_of(&slowed, c))
+        .collect();
+    assert!(
+        zone_cells.len() > 20,
+        "{} zone cells scheduled",
+        zone_cells.len()
+    );
+    // Every zone cell fires later than in the healthy heart (or as early, at a root site), and
+    // on average by several ms; no cell fires earlier anywhere.
+    let delay: Vec<f32> = zone_cells
+        .iter()
+        .map(|c| t_slowed[c] - healthy[c])
+        .collect();
+    assert!(delay.iter().all(|&d| d >= 0.0));
+    let mean = delay.iter().sum::<f32>() / delay.len() as f32;
+    assert!(mean > 3.0, "mean delay in the zone {mean} ms");
+    assert!(t_slowed.iter().all(|(c, t)| *t >= healthy[c]));
+    // Left out: the zone's cells are not scheduled, the rest keep their healthy times.
+    let (left_out, t_left_out) = with(Stage::Infarct, 0.0);
+    assert!(t_left_out.keys().all(|&c| !zone_of(&left_out, c)));
+    assert!(t_left_out.iter().all(|(c, t)| *t == healthy[c]));
+    assert_eq!(t_left_out.len() + zone_cells.len(), healthy.len());
+    assert!(ischemic.mesh.zone.iter().any(|&z| z != Zone::Healthy));
+    // A fraction outside 0..1 is refused by name, the heart untouched.
+    let mut h = own.clone();
+    let bad = InfarctRequest {
+        purkinje_speed_fraction: 1.5,
+        ..InfarctRequest::new(InfarctLocation::Anteroseptal, Stage::Infarct, 0.16)
+    };
+    let e = infarct::apply(&mut h, &bad).expect_err("1.5").to_string();
+    assert!(e.contains("purkinje_speed_fraction"), "{e}");
+    assert!(h.mesh.zone.iter().all(|&z| z == Zone::Healthy));
+}
+
 #[test]
 fn anteroseptal_zone_is_anterior_and_inferolateral_is_inferior_lateral() {
     let h = male_15mm();
