@@ -316,23 +316,7 @@ impl Dti004 {
                     .flatten()
             })
             .collect();
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in &self.nodes_mm {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        let origin: Vec3 = std::array::from_fn(|a| ((lo[a] / h).floor() - 1.0) * h);
-        let dims: [u32; 3] = std::array::from_fn(|a| ((hi[a] - origin[a]) / h).ceil() as u32 + 2);
-        let total: u64 = dims.iter().map(|&d| u64::from(d)).product();
-        if total > crate::parametric::MAX_GRID_VOXELS {
-            return Err(AnatomyError::GridTooLarge {
-                cells: total,
-                limit: crate::parametric::MAX_GRID_VOXELS,
-            });
-        }
+        let (origin, dims) = crate::parametric::voxel_grid(self.nodes_mm.iter().copied(), h)?;
         // One z-slice per task, concatenated in order (independent of the thread count).
         let slices: Vec<Vec<([u32; 3], usize)>> = (0..dims[2])
             .into_par_iter()

@@ -291,24 +291,10 @@ impl Heart {
         let c = self.centre_mm;
         let rot = math::mat_mul(&target.axes, &math::transpose(&self.orientation.axes));
         let back = math::transpose(&rot);
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for i in 0..m.len() {
-            let p = math::add(c, math::mat_vec(&rot, math::sub(m.centre_mm(i), c)));
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        let origin: Vec3 = std::array::from_fn(|a| ((lo[a] / h).floor() - 1.0) * h);
-        let dims: [u32; 3] = std::array::from_fn(|a| ((hi[a] - origin[a]) / h).ceil() as u32 + 2);
-        let total: u64 = dims.iter().map(|&d| u64::from(d)).product();
-        if total > parametric::MAX_GRID_VOXELS {
-            return Err(AnatomyError::GridTooLarge {
-                cells: total,
-                limit: parametric::MAX_GRID_VOXELS,
-            });
-        }
+        let (origin, dims) = parametric::voxel_grid(
+            (0..m.len()).map(|i| math::add(c, math::mat_vec(&rot, math::sub(m.centre_mm(i), c)))),
+            h,
+        )?;
         let old_dims = m.dims.map(|d| d as usize);
         let mut index = vec![u32::MAX; old_dims.iter().product()];
         for (i, p) in m.ijk.iter().enumerate() {

@@ -29,6 +29,34 @@ use std::f64::consts::{PI, TAU};
 /// Largest bounding grid a heart may be voxelised into (about 1 GB of work arrays at most).
 pub const MAX_GRID_VOXELS: u64 = 200_000_000;
 
+/// The voxel grid of spacing `h` mm around `points` (mm), with a voxel of margin on every
+/// side: its origin and dimensions. Every importer and resampler voxelises through this, so a
+/// grid larger than [`MAX_GRID_VOXELS`] is refused the same way everywhere, before anything
+/// is allocated.
+pub(crate) fn voxel_grid(
+    points: impl IntoIterator<Item = Vec3>,
+    h: f64,
+) -> Result<(Vec3, [u32; 3]), AnatomyError> {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let origin: Vec3 = std::array::from_fn(|a| ((lo[a] / h).floor() - 1.0) * h);
+    let dims: [u32; 3] = std::array::from_fn(|a| ((hi[a] - origin[a]) / h).ceil() as u32 + 2);
+    let total: u64 = dims.iter().map(|&d| u64::from(d)).product();
+    if total > MAX_GRID_VOXELS {
+        return Err(AnatomyError::GridTooLarge {
+            cells: total,
+            limit: MAX_GRID_VOXELS,
+        });
+    }
+    Ok((origin, dims))
+}
+
 /// Everything that defines a parametric heart. Volumes are end-diastolic cavity volumes as in
 /// supplement Table 1 ("total cavity volume" = LV + RV).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -698,28 +726,15 @@ fn voxelise(g: &Geometry, axes: &Mat3, h: f64) -> Result<Voxels, AnatomyError> {
     let x_hi = g.a_lv + g.t_lv;
     let y_hi = (g.a_lv + g.t_lv).max(g.a_rv + g.t_rv);
     let z_lo = g.z_min().min(-(g.c_rv + g.t_rv));
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
+    let mut corners = Vec::with_capacity(8);
     for &x in &[x_lo, x_hi] {
         for &y in &[-y_hi, y_hi] {
             for &z in &[z_lo, 0.0] {
-                let p = math::mat_vec(axes, [x, y, z]);
-                for a in 0..3 {
-                    lo[a] = lo[a].min(p[a]);
-                    hi[a] = hi[a].max(p[a]);
-                }
+                corners.push(math::mat_vec(axes, [x, y, z]));
             }
         }
     }
-    let origin: Vec3 = std::array::from_fn(|a| ((lo[a] / h).floor() - 1.0) * h);
-    let dims: [u32; 3] = std::array::from_fn(|a| ((hi[a] - origin[a]) / h).ceil() as u32 + 2);
-    let total: u64 = dims.iter().map(|&d| u64::from(d)).product();
-    if total > MAX_GRID_VOXELS {
-        return Err(AnatomyError::GridTooLarge {
-            cells: total,
-            limit: MAX_GRID_VOXELS,
-        });
-    }
+    let (origin, dims) = voxel_grid(corners, h)?;
     let rt_axes = math::transpose(axes);
     let long = math::column(axes, 2);
     let z_min = g.z_min();
@@ -1021,6 +1036,22 @@ fn truncated_normal(rng: &mut StdRng, limit: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_voxel_grid_has_a_margin_and_refuses_a_grid_too_large() {
+        let (origin, dims) = voxel_grid([[0.0, 0.0, 0.0], [10.0, 4.0, 1.0]], 2.0).expect("grid");
+        assert_eq!(origin, [-2.0, -2.0, -2.0]);
+        assert_eq!(dims, [8, 5, 4]);
+        // Every point lies at least a voxel inside.
+        for (a, hi) in [10.0, 4.0, 1.0].into_iter().enumerate() {
+            assert!(origin[a] + f64::from(dims[a]) * 2.0 >= hi + 2.0);
+        }
+        let far = voxel_grid([[0.0; 3], [1000.0, 1000.0, 1000.0]], 0.1);
+        assert!(matches!(
+            far,
+            Err(AnatomyError::GridTooLarge { limit: MAX_GRID_VOXELS, .. })
+        ));
+    }
 
     #[test]
     fn ellipse_distance_matches_simple_cases() {

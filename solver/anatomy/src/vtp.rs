@@ -675,23 +675,7 @@ impl VtpSurface {
             .iter()
             .map(|&p| math::scale(p, mm_per_unit))
             .collect();
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in &pts {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        let origin: Vec3 = std::array::from_fn(|a| ((lo[a] / h).floor() - 1.0) * h);
-        let dims: [u32; 3] = std::array::from_fn(|a| ((hi[a] - origin[a]) / h).ceil() as u32 + 2);
-        let total: u64 = dims.iter().map(|&d| u64::from(d)).product();
-        if total > crate::parametric::MAX_GRID_VOXELS {
-            return Err(AnatomyError::GridTooLarge {
-                cells: total,
-                limit: crate::parametric::MAX_GRID_VOXELS,
-            });
-        }
+        let (origin, dims) = crate::parametric::voxel_grid(pts.iter().copied(), h)?;
         let (nx, ny) = (dims[0] as usize, dims[1] as usize);
         let mut hits: Vec<Vec<f64>> = vec![Vec::new(); nx * ny];
         let (ox, oy) = (1.234_567e-4 * h, 2.345_671e-4 * h);
