@@ -154,7 +154,7 @@ fn peer_args(opts: &NodeOptions, extra: &[&str]) -> Vec<String> {
         "--transport".into(),
         opts.transport.to_string(),
     ];
-    for e in &opts.zenoh_connect {
+    for e in &opts.zenoh_args.connect {
         a.extend(["--zenoh-connect".to_string(), e.clone()]);
     }
     a.extend(extra.iter().map(|s| s.to_string()));
@@ -178,9 +178,9 @@ fn every_message_type_crosses_zenoh_between_processes() {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut opts = NodeOptions::new(&unique_session("zen"), TransportKind::Zenoh);
-    opts.zenoh_listen = vec![endpoint.clone()];
+    opts.zenoh_args.listen = vec![endpoint.clone()];
     let mut peer = NodeOptions::new(&opts.session, TransportKind::Zenoh);
-    peer.zenoh_connect = vec![endpoint];
+    peer.zenoh_args.connect = vec![endpoint];
     let got = exchange(&opts, peer_args(&peer, &[]), true);
     check_all_types(&got, &opts.session);
 }
@@ -231,9 +231,9 @@ fn late_joiner_gets_the_latched_anatomy_on_iceoryx2() {
 fn late_joiner_gets_the_latched_anatomy_on_zenoh() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut opts = NodeOptions::new(&unique_session("late-zen"), TransportKind::Zenoh);
-    opts.zenoh_listen = vec![endpoint.clone()];
+    opts.zenoh_args.listen = vec![endpoint.clone()];
     let mut peer = NodeOptions::new(&opts.session, TransportKind::Zenoh);
-    peer.zenoh_connect = vec![endpoint];
+    peer.zenoh_args.connect = vec![endpoint];
     late_joiner(&opts, &peer);
 }
 
@@ -252,10 +252,10 @@ fn peers_meet_through_a_zenoh_router() {
     })
     .expect("router session");
     let mut opts = NodeOptions::new(&unique_session("router"), TransportKind::Zenoh);
-    opts.zenoh_listen = vec![format!("tcp/127.0.0.1:{}", free_port())];
-    opts.zenoh_connect = vec![router_ep.clone()];
+    opts.zenoh_args.listen = vec![format!("tcp/127.0.0.1:{}", free_port())];
+    opts.zenoh_args.connect = vec![router_ep.clone()];
     let mut peer = NodeOptions::new(&opts.session, TransportKind::Zenoh);
-    peer.zenoh_connect = vec![router_ep];
+    peer.zenoh_args.connect = vec![router_ep];
     let got = exchange(&opts, peer_args(&peer, &[]), false);
     check_all_types(&got, &opts.session);
 }

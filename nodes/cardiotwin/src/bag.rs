@@ -8,7 +8,7 @@ use cardiotwin_node_recorder::info::BagInfo;
 use cardiotwin_node_recorder::replay::{ReplayOptions, replay};
 use cardiotwin_node_recorder::{repair, rosbag2, scan};
 use cardiotwin_runtime::{
-    Bus, NodeOptions, ShutdownFlag, TransportKind, ZenohMode, open_transport,
+    Bus, NodeOptions, ShutdownFlag, TransportKind, ZenohArgs, open_transport,
 };
 
 #[derive(Debug, clap::Subcommand)]
@@ -74,15 +74,8 @@ pub struct ReplayArgs {
     /// iceoryx2 (one host, zero-copy) or zenoh (between hosts).
     #[arg(long, default_value = "iceoryx2")]
     pub transport: TransportKind,
-    /// Zenoh mode: peer, router or client.
-    #[arg(long, default_value = "peer")]
-    pub zenoh_mode: ZenohMode,
-    /// Zenoh endpoint to listen on (repeatable).
-    #[arg(long)]
-    pub zenoh_listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable).
-    #[arg(long)]
-    pub zenoh_connect: Vec<String>,
+    #[command(flatten)]
+    pub zenoh_args: ZenohArgs,
     /// Speed factor on the recorded timing: 1 as recorded, 2 twice as fast, 0 as fast as
     /// possible.
     #[arg(long, default_value_t = 1.0)]
@@ -221,9 +214,7 @@ fn replay_cmd(a: &ReplayArgs) -> anyhow::Result<i32> {
     let shutdown = ShutdownFlag::from_signals().context("installing signal handlers")?;
     let mut opts = NodeOptions::new(&a.session, a.transport);
     opts.name = Some("replay".into());
-    opts.zenoh_mode = a.zenoh_mode;
-    opts.zenoh_listen = a.zenoh_listen.clone();
-    opts.zenoh_connect = a.zenoh_connect.clone();
+    opts.zenoh_args = a.zenoh_args.clone();
     let transport = open_transport(&opts, "replay")
         .with_context(|| format!("replay: joining the {} bus", a.transport))?;
     let bus = Bus::new(transport, &a.session, "replay").context("replay: session name")?;

@@ -160,7 +160,7 @@ fn one_transport(kind: TransportKind, a: &BusBenchArgs) -> anyhow::Result<Vec<Ru
             .local_addr()?
             .port();
         let ep = format!("tcp/127.0.0.1:{port}");
-        opts.zenoh_listen = vec![ep.clone()];
+        opts.zenoh_args.listen = vec![ep.clone()];
         peer_args.extend(["--zenoh-connect".into(), ep]);
     }
     let transport = open_transport(&opts, "bench-pub")?;

@@ -21,7 +21,7 @@ use cardiotwin_msgs::{
     ParamAck, ParamChange, Params, Qos, SweepCommand, VmFrame, peek_schema,
 };
 use cardiotwin_runtime::bus::{IceoryxTransport, RawSubscriber, Transport, ZenohTransport};
-use cardiotwin_runtime::{Bus, ShutdownFlag, TransportKind, ZenohConfig, ZenohMode};
+use cardiotwin_runtime::{Bus, ShutdownFlag, TransportKind, ZenohArgs, ZenohConfig, ZenohMode};
 use serde::Serialize;
 use serde_json::{Value, json};
 use zenoh::Wait;
@@ -50,20 +50,8 @@ pub struct BusArgs {
     /// or zenoh (the network: found through what arrives under `cardiotwin/**`).
     #[arg(long, default_value = "iceoryx2", value_name = "TRANSPORT")]
     pub transport: TransportKind,
-    /// Zenoh endpoint of a node of the session (repeatable). Default: tcp/127.0.0.1:7447, where
-    /// the anatomy node of launch_configs/distributed.toml listens.
-    #[arg(long, value_name = "ENDPOINT")]
-    pub zenoh_connect: Vec<String>,
-    /// Zenoh mode of this tool: client (default: routed through the peer it connects to),
-    /// peer or router.
-    #[arg(long, default_value = "client", value_name = "MODE")]
-    pub zenoh_mode: ZenohMode,
-    /// Zenoh endpoint for this tool to listen on (repeatable; default: nowhere).
-    #[arg(long, value_name = "ENDPOINT")]
-    pub zenoh_listen: Vec<String>,
-    /// Zenoh JSON5 config file applied before the flags above (multicast scouting stays off).
-    #[arg(long, value_name = "FILE")]
-    pub zenoh_config: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    pub zenoh_args: ZenohArgs,
 }
 
 impl BusArgs {
@@ -74,19 +62,13 @@ impl BusArgs {
         }
     }
 
+    /// A client of the node it connects to, by default the distributed launch's anatomy node.
     fn zenoh(&self) -> ZenohConfig {
-        let connect = if self.zenoh_connect.is_empty() && self.zenoh_config.is_none() {
-            vec![DEFAULT_ZENOH_ENDPOINT.to_string()]
-        } else {
-            self.zenoh_connect.clone()
-        };
-        ZenohConfig {
-            mode: self.zenoh_mode,
-            listen: self.zenoh_listen.clone(),
-            connect,
-            config_file: self.zenoh_config.clone(),
-            gossip: true,
+        let mut config = self.zenoh_args.config(ZenohMode::Client);
+        if config.connect.is_empty() && config.config_file.is_none() {
+            config.connect = vec![DEFAULT_ZENOH_ENDPOINT.to_string()];
         }
+        config
     }
 
     fn check(&self) -> anyhow::Result<()> {

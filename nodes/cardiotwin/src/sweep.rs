@@ -198,7 +198,7 @@ fn spawn_workers(
     };
     if opts.transport == TransportKind::Zenoh {
         anyhow::ensure!(
-            !opts.zenoh_listen.is_empty(),
+            !opts.zenoh_args.listen.is_empty(),
             "--transport zenoh with local workers: give --zenoh-listen ENDPOINT for them to connect to"
         );
     }
@@ -230,7 +230,7 @@ fn spawn_workers(
             .stderr(err);
         if opts.transport == TransportKind::Zenoh {
             cmd.args(["--zenoh-mode", "peer"]);
-            for e in &opts.zenoh_listen {
+            for e in &opts.zenoh_args.listen {
                 cmd.args(["--zenoh-connect", e]);
             }
         }

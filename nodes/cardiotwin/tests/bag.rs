@@ -643,7 +643,7 @@ fn a_full_disk_stops_the_recorder_with_a_named_error_and_the_bag_so_far_intact()
     let _ = std::fs::remove_file(&path);
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut opts = NodeOptions::new(&session, TransportKind::Zenoh);
-    opts.zenoh_listen = vec![endpoint.clone()];
+    opts.zenoh_args.listen = vec![endpoint.clone()];
     let transport = open_transport(&opts, "test").expect("zenoh on loopback");
     // 2 MiB of file: room for a chunk or two, not for the 4 MiB published below.
     let script = format!(

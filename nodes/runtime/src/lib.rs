@@ -11,7 +11,7 @@ pub mod stream;
 pub use bus::{Bus, BusError, Publisher, Subscriber, TransportKind, ZenohConfig, ZenohMode};
 pub use node::{
     ContextError, LatchedPublisher, NodeContext, NodeError, NodeOptions, NodeProgress, NodeState,
-    ShutdownFlag, hostname, open_transport,
+    ShutdownFlag, ZenohArgs, hostname, open_transport,
 };
 pub use param_client::ParamClient;
 pub use params::{AppliesAt, ParamError, ParamKind, ParamSpec, ParamStore, TypedValue};

@@ -13,6 +13,39 @@ use crate::bus::{
 };
 use crate::params::{ParamError, ParamSpec, ParamStore};
 
+/// How a process reaches a Zenoh session: the flags of every command that joins the bus
+/// (nodes, `bag replay`, the graph tools), declared once.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Zenoh mode: peer, router or client (default: peer; client for `node list` and `topic`,
+    /// which reach the session through the node they connect to).
+    #[arg(long = "zenoh-mode", value_name = "MODE")]
+    pub mode: Option<ZenohMode>,
+    /// Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default: nowhere).
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable; `node list` and `topic` default to
+    /// tcp/127.0.0.1:7447, where the anatomy node of launch_configs/distributed.toml listens).
+    #[arg(long = "zenoh-connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Zenoh JSON5 config file applied before the flags above (multicast scouting stays off).
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub config_file: Option<std::path::PathBuf>,
+}
+
+impl ZenohArgs {
+    /// The session configuration, in `default_mode` unless `--zenoh-mode` says otherwise.
+    pub fn config(&self, default_mode: ZenohMode) -> ZenohConfig {
+        ZenohConfig {
+            mode: self.mode.unwrap_or(default_mode),
+            listen: self.listen.clone(),
+            connect: self.connect.clone(),
+            config_file: self.config_file.clone(),
+            gossip: true,
+        }
+    }
+}
+
 /// Options every node takes, on the command line and from launch files alike.
 #[derive(Debug, Clone, clap::Args)]
 pub struct NodeOptions {
@@ -25,18 +58,8 @@ pub struct NodeOptions {
     /// iceoryx2 (one host, zero-copy) or zenoh (between hosts).
     #[arg(long, default_value = "iceoryx2")]
     pub transport: TransportKind,
-    /// Zenoh mode: peer, router or client.
-    #[arg(long, default_value = "peer")]
-    pub zenoh_mode: ZenohMode,
-    /// Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).
-    #[arg(long)]
-    pub zenoh_listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable).
-    #[arg(long)]
-    pub zenoh_connect: Vec<String>,
-    /// Zenoh JSON5 config file applied before the flags above.
-    #[arg(long)]
-    pub zenoh_config: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    pub zenoh_args: ZenohArgs,
     /// A parameter as NAME=VALUE (VALUE as JSON, or a bare string); repeatable.
     #[arg(long = "param", value_name = "NAME=VALUE")]
     pub params: Vec<String>,
@@ -52,23 +75,15 @@ impl NodeOptions {
             name: None,
             session: session.to_string(),
             transport,
-            zenoh_mode: ZenohMode::Peer,
-            zenoh_listen: vec![],
-            zenoh_connect: vec![],
-            zenoh_config: None,
+            zenoh_args: ZenohArgs::default(),
             params: vec![],
             params_json: None,
         }
     }
 
+    /// A node is a Zenoh peer unless told otherwise.
     pub fn zenoh(&self) -> ZenohConfig {
-        ZenohConfig {
-            mode: self.zenoh_mode,
-            listen: self.zenoh_listen.clone(),
-            connect: self.zenoh_connect.clone(),
-            config_file: self.zenoh_config.clone(),
-            gossip: true,
-        }
+        self.zenoh_args.config(ZenohMode::Peer)
     }
 
     /// The parameter values given, `--params-json` first, then each `--param`.

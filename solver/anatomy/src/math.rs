@@ -6,6 +6,19 @@ pub type Vec3 = [f64; 3];
 /// A row-major 3x3 matrix: `m[row][col]`.
 pub type Mat3 = [[f64; 3]; 3];
 
+/// Smallest and largest coordinate along each axis; (+inf, -inf) for no points.
+pub fn bounding_box(points: impl IntoIterator<Item = Vec3>) -> (Vec3, Vec3) {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    (lo, hi)
+}
+
 pub fn add(a: Vec3, b: Vec3) -> Vec3 {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }

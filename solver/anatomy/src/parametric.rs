@@ -37,14 +37,7 @@ pub(crate) fn voxel_grid(
     points: impl IntoIterator<Item = Vec3>,
     h: f64,
 ) -> Result<(Vec3, [u32; 3]), AnatomyError> {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for p in points {
-        for a in 0..3 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
+    let (lo, hi) = math::bounding_box(points);
     let origin: Vec3 = std::array::from_fn(|a| ((lo[a] / h).floor() - 1.0) * h);
     let dims: [u32; 3] = std::array::from_fn(|a| ((hi[a] - origin[a]) / h).ceil() as u32 + 2);
     let total: u64 = dims.iter().map(|&d| u64::from(d)).product();
@@ -1049,7 +1042,10 @@ mod tests {
         let far = voxel_grid([[0.0; 3], [1000.0, 1000.0, 1000.0]], 0.1);
         assert!(matches!(
             far,
-            Err(AnatomyError::GridTooLarge { limit: MAX_GRID_VOXELS, .. })
+            Err(AnatomyError::GridTooLarge {
+                limit: MAX_GRID_VOXELS,
+                ..
+            })
         ));
     }
 

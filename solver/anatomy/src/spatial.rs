@@ -16,14 +16,7 @@ pub(crate) struct PointGrid<'a> {
 impl<'a> PointGrid<'a> {
     /// `cell` is the bucket edge in the points' units; points must be finite.
     pub(crate) fn new(points: &'a [Vec3], cell: f64) -> Self {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in points {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
+        let (mut lo, mut hi) = crate::math::bounding_box(points.iter().copied());
         if points.is_empty() {
             lo = [0.0; 3];
             hi = [0.0; 3];
