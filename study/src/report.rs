@@ -410,6 +410,40 @@ pub fn write_report(
     std::fs::create_dir_all(dir).map_err(|e| StudyError::io(dir, e))?;
     let cmp = comparison(a);
     let t = tables(a, &cmp);
+    let h = report_html(a, results, settings, &t);
+    let html = dir.join("report.html");
+    write(&html, &h)?;
+    let mut files = Vec::new();
+    for (name, (header, rows)) in [
+        ("comparison.csv", &t.comparison),
+        ("cohort.csv", &t.cohort),
+        ("biomarkers.csv", &t.biomarkers),
+        ("qrs_prolongation.csv", &t.prolongation),
+        ("stemi.csv", &t.stemi),
+        ("geometry.csv", &t.geometry),
+        ("regressions.csv", &t.regressions),
+        ("transforms.csv", &t.transforms),
+        ("thresholds.csv", &t.thresholds),
+    ] {
+        let p = dir.join(name);
+        write(&p, &csv(header, rows))?;
+        files.push(p);
+    }
+    let json = dir.join("analysis.json");
+    let body = serde_json::json!({ "analysis": a, "comparison": cmp });
+    write(
+        &json,
+        &serde_json::to_string_pretty(&body).unwrap_or_default(),
+    )?;
+    Ok(ReportFiles {
+        html,
+        tables: files,
+        json,
+    })
+}
+
+/// The report as one self-contained HTML page, section by section ([`SECTIONS`]).
+fn report_html(a: &Analysis, results: &[JobResult], settings: &RunSettings, t: &Tables) -> String {
     let scenarios = scenarios_of(a);
     let mut h = String::new();
     let _ = write!(
@@ -426,13 +460,40 @@ pub fn write_report(
         let _ = write!(h, "<li><a href=\"#{id}\">{}</a></li>", escape(title));
     }
     h.push_str("</ul>");
+    settings_section(&mut h, a, results, settings, &scenarios);
+    section(&mut h, "headline");
+    table(&mut h, &t.comparison.0, &t.comparison.1);
+    section(&mut h, "cohort");
+    table(&mut h, &t.cohort.0, &t.cohort.1);
+    biomarkers_section(&mut h, a, &scenarios);
+    distributions_section(&mut h, a);
+    prolongation_section(&mut h, a);
+    stemi_section(&mut h, a);
+    geometry_section(&mut h, a);
+    regressions_section(&mut h, a);
+    transforms_section(&mut h, a, &scenarios);
+    traces_section(&mut h, a, results, &scenarios);
+    thresholds_section(&mut h, a, t);
+    h.push_str("</body></html>\n");
+    h
+}
 
-    // Settings.
-    let section = |h: &mut String, id: &str| {
-        let title = SECTIONS.iter().find(|s| s.0 == id).map_or(id, |s| s.1);
-        let _ = write!(h, "<h2 id=\"{id}\">{}</h2>", escape(title));
-    };
-    section(&mut h, "settings");
+/// A section's heading, its title from [`SECTIONS`].
+fn section(h: &mut String, id: &str) {
+    let title = SECTIONS.iter().find(|s| s.0 == id).map_or(id, |s| s.1);
+    let _ = write!(h, "<h2 id=\"{id}\">{}</h2>", escape(title));
+}
+
+/// How the run was made (file, version, size, wall time, ST rule, amplitude calibration,
+/// placements left out), so a reader can tell one report from another.
+fn settings_section(
+    h: &mut String,
+    a: &Analysis,
+    results: &[JobResult],
+    settings: &RunSettings,
+    scenarios: &[Scenario],
+) {
+    section(h, "settings");
     let total_wall: f64 = results.iter().map(|r| r.wall_s).sum();
     let hosts: std::collections::BTreeSet<&str> = results.iter().map(|r| r.host.as_str()).collect();
     let amp = &a.amplitude;
@@ -481,16 +542,13 @@ pub fn write_report(
     }
     h.push_str("</ul>");
     let _ = write!(h, "<pre>{}</pre>", escape(&settings.study_text));
+}
 
-    section(&mut h, "headline");
-    table(&mut h, &t.comparison.0, &t.comparison.1);
-
-    section(&mut h, "cohort");
-    table(&mut h, &t.cohort.0, &t.cohort.1);
-
-    section(&mut h, "biomarkers");
+/// QRSd, TpTe and ST per lead, sex and scenario: the paper's Figures 4A and 6A.
+fn biomarkers_section(h: &mut String, a: &Analysis, scenarios: &[Scenario]) {
+    section(h, "biomarkers");
     h.push_str("<p class=\"note\">Mean ± SD over every anatomy (subject x placement). ST 20 ms after QRS offset.</p><div class=\"plots\">");
-    for &sc in &scenarios {
+    for &sc in scenarios {
         for b in Biomarker::ALL {
             h.push_str(&per_lead_bars(a, sc, b));
         }
@@ -511,7 +569,7 @@ pub fn write_report(
         })
         .collect();
     table(
-        &mut h,
+        h,
         &[
             "scenario",
             "sex",
@@ -522,8 +580,11 @@ pub fn write_report(
         ],
         &bio_rows,
     );
+}
 
-    section(&mut h, "distributions");
+/// Each anatomy's mean over the leads by sex and scenario: the spread behind the means.
+fn distributions_section(h: &mut String, a: &Analysis) {
+    section(h, "distributions");
     h.push_str(
         "<p class=\"note\">Each anatomy's mean over the twelve leads.</p><div class=\"plots\">",
     );
@@ -563,7 +624,7 @@ pub fn write_report(
         })
         .collect();
     table(
-        &mut h,
+        h,
         &[
             "scenario",
             "sex",
@@ -572,20 +633,27 @@ pub fn write_report(
         ],
         &lm_rows,
     );
+}
 
-    section(&mut h, "prolongation");
+/// How many anatomies cross 100 ms of QRS, by sex (the paper's 20% / 55%).
+fn prolongation_section(h: &mut String, a: &Analysis) {
+    section(h, "prolongation");
     let pr: Vec<Vec<String>> = a
         .qrs_prolongation
         .iter()
         .map(|r| vec![r.scenario.name().into(), r.sex.clone(), frac(&r.anatomies)])
         .collect();
     table(
-        &mut h,
+        h,
         &["scenario", "sex", "anatomies with max QRSd > 100 ms"],
         &pr,
     );
+}
 
-    section(&mut h, "stemi");
+/// The guideline's diagnosis at baseline and over every placement, and how many subjects'
+/// diagnosis heart position alone changes.
+fn stemi_section(h: &mut String, a: &Analysis) {
+    section(h, "stemi");
     let st: Vec<Vec<String>> = a
         .stemi
         .iter()
@@ -600,7 +668,7 @@ pub fn write_report(
         })
         .collect();
     table(
-        &mut h,
+        h,
         &[
             "scenario",
             "sex",
@@ -610,8 +678,12 @@ pub fn write_report(
         ],
         &st,
     );
+}
 
-    section(&mut h, "geometry");
+/// Where the electrodes sit relative to the zone (cardiac lengths, angle): Supplementary
+/// Tables 4-5.
+fn geometry_section(h: &mut String, a: &Analysis) {
+    section(h, "geometry");
     h.push_str("<p class=\"note\">Distance from each exploring electrode to the zone's centre in cardiac lengths (mm over the cube root of the myocardial volume) and the angle between its lead axis and the zone's outward normal (from the heart's centre through the zone's).</p>");
     let geo: Vec<Vec<String>> = a
         .geometry
@@ -627,7 +699,7 @@ pub fn write_report(
         })
         .collect();
     table(
-        &mut h,
+        h,
         &[
             "scenario",
             "sex",
@@ -637,8 +709,11 @@ pub fn write_report(
         ],
         &geo,
     );
+}
 
-    section(&mut h, "regressions");
+/// Each factor's share of the sex difference, from linear models on anatomy (Figure 4B, 6B).
+fn regressions_section(h: &mut String, a: &Analysis) {
+    section(h, "regressions");
     h.push_str("<p class=\"note\">Each biomarker regressed on myocardial volume (ml), relative electrode-zone distance and lead-axis angle (deg), pooled over V1-V6 and every anatomy of a scenario. A factor's contribution is its coefficient times the female-minus-male difference in it; its share is that over the biomarker's female-minus-male difference.</p><div class=\"plots\">");
     for b in Biomarker::ALL {
         let rows: Vec<&crate::analysis::RegressionRow> =
@@ -699,7 +774,7 @@ pub fn write_report(
         })
         .collect();
     table(
-        &mut h,
+        h,
         &[
             "scenario",
             "biomarker",
@@ -715,10 +790,13 @@ pub fn write_report(
     for n in &a.regression_notes {
         let _ = write!(h, "<p class=\"note\">not fitted: {}</p>", escape(n));
     }
+}
 
-    section(&mut h, "transforms");
+/// Each translation's and rotation's effect per lead (Supplementary Figures 7-8).
+fn transforms_section(h: &mut String, a: &Analysis, scenarios: &[Scenario]) {
+    section(h, "transforms");
     h.push_str("<p class=\"note\">Per subject, the slope of the biomarker over one axis's placements (baseline included); the median over subjects times the axis's full range (the paper's SM2.3 heatmaps).</p><div class=\"plots\">");
-    for &sc in &scenarios {
+    for &sc in scenarios {
         for b in Biomarker::ALL {
             let mut axes: Vec<String> = a
                 .transforms
@@ -762,10 +840,13 @@ pub fn write_report(
         }
     }
     h.push_str("</div>");
+}
 
-    section(&mut h, "traces");
+/// Baseline twelve-lead ECGs of one female and one male subject per scenario.
+fn traces_section(h: &mut String, a: &Analysis, results: &[JobResult], scenarios: &[Scenario]) {
+    section(h, "traces");
     h.push_str("<p class=\"note\">Baseline placement of one female and one male subject per scenario (the first of each in the cohort).</p><div class=\"plots\">");
-    for &sc in &scenarios {
+    for &sc in scenarios {
         let pick = |sex: &str| {
             results
                 .iter()
@@ -800,15 +881,18 @@ pub fn write_report(
         ));
     }
     h.push_str("</div>");
+}
 
-    section(&mut h, "thresholds");
+/// Anatomy-aware ST cut-points against the guideline's (beyond the paper).
+fn thresholds_section(h: &mut String, a: &Analysis, t: &Tables) {
+    section(h, "thresholds");
     let _ = write!(
         h,
         "<p class=\"note\">Method: {}. Counts are anatomies (subject x placement); ischemia pools both locations. A derivation from simulations to generate hypotheses, not a clinical rule.</p>",
         escape(&a.thresholds.method)
     );
     table(
-        &mut h,
+        h,
         &[
             "group",
             "sex",
@@ -826,42 +910,7 @@ pub fn write_report(
         .iter()
         .map(|(sex, lead, v)| vec![sex.clone(), lead.clone(), format!("{v:.3}")])
         .collect();
-    table(
-        &mut h,
-        &["sex", "lead", "mean adjusted cut-point (mV)"],
-        &mt,
-    );
-    h.push_str("</body></html>\n");
-
-    let html = dir.join("report.html");
-    write(&html, &h)?;
-    let mut files = Vec::new();
-    for (name, (header, rows)) in [
-        ("comparison.csv", &t.comparison),
-        ("cohort.csv", &t.cohort),
-        ("biomarkers.csv", &t.biomarkers),
-        ("qrs_prolongation.csv", &t.prolongation),
-        ("stemi.csv", &t.stemi),
-        ("geometry.csv", &t.geometry),
-        ("regressions.csv", &t.regressions),
-        ("transforms.csv", &t.transforms),
-        ("thresholds.csv", &t.thresholds),
-    ] {
-        let p = dir.join(name);
-        write(&p, &csv(header, rows))?;
-        files.push(p);
-    }
-    let json = dir.join("analysis.json");
-    let body = serde_json::json!({ "analysis": a, "comparison": cmp });
-    write(
-        &json,
-        &serde_json::to_string_pretty(&body).unwrap_or_default(),
-    )?;
-    Ok(ReportFiles {
-        html,
-        tables: files,
-        json,
-    })
+    table(h, &["sex", "lead", "mean adjusted cut-point (mV)"], &mt);
 }
 
 fn write(path: &Path, text: &str) -> Result<(), StudyError> {
