@@ -336,17 +336,67 @@ pub fn analyse(
     let amplitude = amplitude_scale(results, calibration)?;
     let f = amplitude.factor;
     let scenarios: BTreeSet<Scenario> = results.iter().map(|r| r.scenario).collect();
-    fn by<'a>(
-        results: &'a [JobResult],
-        sc: Scenario,
-        sex: &'a str,
-    ) -> impl Iterator<Item = &'a JobResult> + 'a {
-        results
-            .iter()
-            .filter(move |r| r.scenario == sc && r.sex == sex)
-    }
-    let by = |sc, sex| by(results, sc, sex);
+    let cohort = cohort_rows(results);
+    let (biomarkers, lead_means, qrs_prolongation) = biomarker_rows(results, &scenarios, f);
+    let stemi = stemi_rows(results, &scenarios, f, guideline);
+    let zone_scenarios: Vec<Scenario> = scenarios
+        .iter()
+        .copied()
+        .filter(|s| *s != Scenario::Healthy)
+        .collect();
+    let geometry = geometry_rows(results, &zone_scenarios);
+    let (regressions, regression_notes) = regression_rows(results, &zone_scenarios, f);
+    let transforms = transform_effects(results, &scenarios, f);
+    let thresholds = anatomy_aware_thresholds(results, f, guideline)?;
+    let placements = results.iter().map(|r| r.sets.len()).max().unwrap_or(0);
+    let anatomies = results
+        .iter()
+        .flat_map(|r| r.sets.iter().map(move |s| (r.subject.as_str(), s.set_id)))
+        .collect::<BTreeSet<_>>()
+        .len();
+    let excluded_placements = results
+        .iter()
+        .flat_map(|r| {
+            r.excluded_sets
+                .iter()
+                .map(move |e| (r.subject.clone(), e.set_name.clone(), e.reason.clone()))
+        })
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    Ok(Analysis {
+        jobs: results.len(),
+        anatomies,
+        excluded_placements,
+        placements,
+        guideline,
+        amplitude,
+        cohort: cohort.into_values().collect(),
+        biomarkers,
+        lead_means,
+        qrs_prolongation,
+        stemi,
+        geometry,
+        regressions,
+        regression_notes,
+        transforms,
+        thresholds,
+    })
+}
 
+/// The jobs of one scenario and sex.
+fn jobs_of<'a>(
+    results: &'a [JobResult],
+    sc: Scenario,
+    sex: &'a str,
+) -> impl Iterator<Item = &'a JobResult> + 'a {
+    results
+        .iter()
+        .filter(move |r| r.scenario == sc && r.sex == sex)
+}
+
+/// One row per subject, in subject order.
+fn cohort_rows(results: &[JobResult]) -> BTreeMap<String, SubjectRow> {
     let mut cohort: BTreeMap<String, SubjectRow> = BTreeMap::new();
     for r in results {
         cohort
@@ -360,10 +410,21 @@ pub fn analyse(
             });
     }
 
+    cohort
+}
+
+/// Biomarkers per lead, each anatomy's mean over the leads, and QRS prolongation, per
+/// scenario and sex (amplitudes scaled by `f`).
+fn biomarker_rows(
+    results: &[JobResult],
+    scenarios: &BTreeSet<Scenario>,
+    f: f64,
+) -> (Vec<BiomarkerRow>, Vec<LeadMeanRow>, Vec<ProlongationRow>) {
+    let by = |sc, sex| jobs_of(results, sc, sex);
     let mut biomarkers = Vec::new();
     let mut lead_means = Vec::new();
     let mut qrs_prolongation = Vec::new();
-    for &sc in &scenarios {
+    for &sc in scenarios {
         for sex in sexes() {
             if by(sc, sex).next().is_none() {
                 continue;
@@ -415,6 +476,18 @@ pub fn analyse(
         }
     }
 
+    (biomarkers, lead_means, qrs_prolongation)
+}
+
+/// The guideline's diagnosis on calibrated amplitudes: at baseline, over every placement, and
+/// whether heart position alone changes it, per scenario and sex.
+fn stemi_rows(
+    results: &[JobResult],
+    scenarios: &BTreeSet<Scenario>,
+    f: f64,
+    guideline: Guideline,
+) -> Vec<StemiRow> {
+    let by = |sc, sex| jobs_of(results, sc, sex);
     // The guideline on calibrated amplitudes, for every anatomy.
     let guideline_stemi = |r: &JobResult, s: &SetResult| -> bool {
         let sex = sex_of(r).unwrap_or(Sex::Female);
@@ -431,7 +504,7 @@ pub fn analyse(
         !cardiotwin_clinical::elevated_pairs(&st, &thresholds).is_empty()
     };
     let mut stemi = Vec::new();
-    for &sc in &scenarios {
+    for &sc in scenarios {
         for sex in sexes() {
             let jobs: Vec<&JobResult> = by(sc, sex).collect();
             if jobs.is_empty() {
@@ -463,13 +536,14 @@ pub fn analyse(
         }
     }
 
-    let zone_scenarios: Vec<Scenario> = scenarios
-        .iter()
-        .copied()
-        .filter(|s| *s != Scenario::Healthy)
-        .collect();
+    stemi
+}
+
+/// Electrode-to-zone distance and lead-axis angle per precordial lead, scenario and sex.
+fn geometry_rows(results: &[JobResult], zone_scenarios: &[Scenario]) -> Vec<GeometryRow> {
+    let by = |sc, sex| jobs_of(results, sc, sex);
     let mut geometry = Vec::new();
-    for &sc in &zone_scenarios {
+    for &sc in zone_scenarios {
         for sex in sexes() {
             for name in PRECORDIAL {
                 let ls: Vec<&LeadResult> = by(sc, sex)
@@ -490,9 +564,20 @@ pub fn analyse(
         }
     }
 
+    geometry
+}
+
+/// Linear models of each biomarker on volume, relative distance and angle, pooled over
+/// V1-V6 of every anatomy of each zone scenario, with each factor's share of the sex difference;
+/// and a note for each model that could not be fitted.
+fn regression_rows(
+    results: &[JobResult],
+    zone_scenarios: &[Scenario],
+    f: f64,
+) -> (Vec<RegressionRow>, Vec<String>) {
     let mut regressions = Vec::new();
     let mut regression_notes = Vec::new();
-    for &sc in &zone_scenarios {
+    for &sc in zone_scenarios {
         for b in Biomarker::ALL {
             let mut x = Vec::new();
             let mut y = Vec::new();
@@ -559,42 +644,7 @@ pub fn analyse(
         }
     }
 
-    let transforms = transform_effects(results, &scenarios, f);
-    let thresholds = anatomy_aware_thresholds(results, f, guideline)?;
-    let placements = results.iter().map(|r| r.sets.len()).max().unwrap_or(0);
-    let anatomies = results
-        .iter()
-        .flat_map(|r| r.sets.iter().map(move |s| (r.subject.as_str(), s.set_id)))
-        .collect::<BTreeSet<_>>()
-        .len();
-    let excluded_placements = results
-        .iter()
-        .flat_map(|r| {
-            r.excluded_sets
-                .iter()
-                .map(move |e| (r.subject.clone(), e.set_name.clone(), e.reason.clone()))
-        })
-        .collect::<BTreeSet<_>>()
-        .into_iter()
-        .collect();
-    Ok(Analysis {
-        jobs: results.len(),
-        anatomies,
-        excluded_placements,
-        placements,
-        guideline,
-        amplitude,
-        cohort: cohort.into_values().collect(),
-        biomarkers,
-        lead_means,
-        qrs_prolongation,
-        stemi,
-        geometry,
-        regressions,
-        regression_notes,
-        transforms,
-        thresholds,
-    })
+    (regressions, regression_notes)
 }
 
 /// A set's ST per lead in the contiguity vocabulary, amplitudes scaled by `factor`.
