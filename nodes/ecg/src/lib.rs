@@ -251,7 +251,9 @@ impl EcgStream {
         self.matrix
             .apply_samples(&self.pending_vm, &mut potentials)
             .map_err(|e| NodeError::Compute(e.to_string()))?;
-        let times = std::mem::take(&mut self.pending_t_ms);
+        let mut times = [0.0; LeadFieldMatrix::BLOCK];
+        times[..pending].copy_from_slice(&self.pending_t_ms);
+        self.pending_t_ms.clear();
         self.pending_vm.clear();
         let mut block = None;
         for (k, (&t, p)) in times.iter().zip(potentials.chunks(rows)).enumerate() {
@@ -264,8 +266,6 @@ impl EcgStream {
                 block = Some(b);
             }
         }
-        self.pending_t_ms = times;
-        self.pending_t_ms.clear();
         self.potentials = potentials;
         Ok(block)
     }

@@ -196,8 +196,14 @@ fn model(name: &str) -> Result<CellModelKind, NodeError> {
     }
 }
 
-/// One stimulus per distinct activation time of the anatomy's early sites, every beat.
-fn stimuli(anatomy: &Anatomy, bcl_ms: f64, beats: u32) -> Result<Vec<Stimulus>, NodeError> {
+/// One stimulus per distinct (activation time, amplitude) of the anatomy's early sites and
+/// schedule, every beat; `amplitude_of` gives each cell's (uA/uF, i.e. mV/ms).
+fn stimuli(
+    anatomy: &Anatomy,
+    bcl_ms: f64,
+    beats: u32,
+    amplitude_of: impl Fn(u32) -> f64,
+) -> Result<Vec<Stimulus>, NodeError> {
     if anatomy.stimulus_cells.is_empty()
         || anatomy.stimulus_cells.len() != anatomy.stimulus_times_ms.len()
     {
@@ -210,58 +216,48 @@ fn stimuli(anatomy: &Anatomy, bcl_ms: f64, beats: u32) -> Result<Vec<Stimulus>, 
             ),
         });
     }
-    let mut by_time: std::collections::BTreeMap<u32, Vec<u32>> = Default::default();
+    // Keyed by the amplitude's bits: amplitudes are finite, and equal ones share a stimulus.
+    let mut groups: std::collections::BTreeMap<(u32, u64), Vec<u32>> = Default::default();
     for (&c, &t) in anatomy
         .stimulus_cells
         .iter()
         .zip(&anatomy.stimulus_times_ms)
     {
-        by_time
-            .entry((t.max(0.0) * 1000.0) as u32)
+        groups
+            .entry(((t.max(0.0) * 1000.0) as u32, amplitude_of(c).to_bits()))
             .or_default()
             .push(c);
     }
-    // The solver's stimulus is a current per capacitance: uA/uF is mV/ms.
-    let amplitude = STIMULUS_UA_PER_UF;
-    Ok(by_time
+    Ok(groups
         .into_iter()
-        .map(|(t_us, cells)| Stimulus {
+        .map(|((t_us, amplitude), cells)| Stimulus {
             cells,
             start_ms: f64::from(t_us) / 1000.0,
             duration_ms: STIMULUS_MS,
-            amplitude,
+            amplitude: f64::from_bits(amplitude),
             period_ms: bcl_ms,
             beats,
         })
         .collect())
 }
 
-/// A healing infarct's cells on the Purkinje-like schedule (subendocardial Purkinje fibres
-/// survive infarction; the anatomy slows the schedule through the zone) are stimulated at the
-/// amplitude their steady states were paced with, the model authors' single-cell stimulus
-/// (ToR-ORd: 53 uA/uF), for the schedule's 2 ms. At the schedule's 120 uA/uF, with their
-/// neighbours stimulated at nearly the same time and so no sink, infarct cells (core and border
-/// zone: INa x0.4, IK1 x0.6, Ito off) leave the physiological range (V non-finite about 33 ms
-/// into the beat, fixed step too).
-fn zone_pacing_stimuli(stimuli: &mut Vec<Stimulus>, mesh: &VoxelMesh, kind: CellModelKind) {
-    let (amplitude, _) = cardiotwin_solver::single_cell::pacing_stimulus(kind);
-    let mut zone_stimuli = Vec::new();
-    for s in stimuli.iter_mut() {
-        let (healthy, zone): (Vec<u32>, Vec<u32>) = s
-            .cells
-            .iter()
-            .partition(|&&c| mesh.zone[c as usize] == cardiotwin_solver::Zone::Healthy);
-        if !zone.is_empty() {
-            zone_stimuli.push(Stimulus {
-                cells: zone,
-                amplitude,
-                ..s.clone()
-            });
-        }
-        s.cells = healthy;
+/// The stimulus a scheduled cell gets: the schedule's 120 uA/uF, but a healing infarct's
+/// cells (subendocardial Purkinje fibres survive infarction; the anatomy slows the schedule
+/// through the zone) the amplitude their steady states were paced with, the model authors'
+/// single-cell stimulus (ToR-ORd: 53 uA/uF), for the schedule's 2 ms. At 120 uA/uF, with
+/// their neighbours stimulated at nearly the same time and so no sink, infarct cells (core and
+/// border zone: INa x0.4, IK1 x0.6, Ito off) leave the physiological range (V non-finite about
+/// 33 ms into the beat, fixed step too).
+fn stimulus_amplitude(mesh: &VoxelMesh, stage: TissueStage, kind: CellModelKind, cell: u32) -> f64 {
+    let in_zone = mesh
+        .zone
+        .get(cell as usize)
+        .is_some_and(|&z| z != cardiotwin_solver::Zone::Healthy);
+    if stage == TissueStage::Infarct && in_zone {
+        cardiotwin_solver::single_cell::pacing_stimulus(kind).0
+    } else {
+        STIMULUS_UA_PER_UF
     }
-    stimuli.append(&mut zone_stimuli);
-    stimuli.retain(|s| !s.cells.is_empty());
 }
 
 /// Where a run's inline ECG comes from: on a device backend `W V` is formed where V is and
@@ -490,10 +486,9 @@ impl SolverRun {
             stepping: stepping(&p.string("stepping"), backend)?,
             ..MonodomainConfig::default()
         };
-        let mut stimuli = stimuli(anatomy, bcl_ms, beats)?;
-        if stage == TissueStage::Infarct {
-            zone_pacing_stimuli(&mut stimuli, &mesh, kind);
-        }
+        let stimuli = stimuli(anatomy, bcl_ms, beats, |c| {
+            stimulus_amplitude(&mesh, stage, kind, c)
+        })?;
         let mut sim =
             cardiotwin_solver_gpu::tissue_solver(backend, &mesh, kind, config, stimuli.clone())
                 .map_err(compute_error)?;
@@ -738,25 +733,29 @@ mod tests {
         let mut mesh = VoxelMesh::cuboid(1.0, [4, 1, 1]).expect("mesh");
         mesh.zone[1] = Zone::BorderZone;
         mesh.zone[2] = Zone::InfarctCore;
-        let at = |cells: Vec<u32>, start_ms: f64| Stimulus {
-            cells,
-            start_ms,
-            duration_ms: STIMULUS_MS,
-            amplitude: STIMULUS_UA_PER_UF,
-            period_ms: 1000.0,
-            beats: 1,
+        let anatomy = Anatomy {
+            stimulus_cells: vec![0, 1, 2, 3],
+            stimulus_times_ms: vec![0.0, 0.0, 5.0, 9.0],
+            ..Anatomy::default()
         };
-        let mut stimuli = vec![at(vec![0, 1], 0.0), at(vec![2], 5.0), at(vec![3], 9.0)];
-        zone_pacing_stimuli(&mut stimuli, &mesh, CellModelKind::ToRORd);
         let (single_cell, _) =
             cardiotwin_solver::single_cell::pacing_stimulus(CellModelKind::ToRORd);
-        let mut seen: Vec<(u32, f64, f64)> = stimuli
-            .iter()
-            .flat_map(|s| s.cells.iter().map(|&c| (c, s.start_ms, s.amplitude)))
-            .collect();
-        seen.sort_by_key(|v| v.0);
+        let run = |stage| {
+            let stimuli = stimuli(&anatomy, 1000.0, 1, |c| {
+                stimulus_amplitude(&mesh, stage, CellModelKind::ToRORd, c)
+            })
+            .expect("stimuli");
+            assert!(stimuli.iter().all(|s| !s.cells.is_empty()));
+            assert!(stimuli.iter().all(|s| s.duration_ms == STIMULUS_MS));
+            let mut seen: Vec<(u32, f64, f64)> = stimuli
+                .iter()
+                .flat_map(|s| s.cells.iter().map(|&c| (c, s.start_ms, s.amplitude)))
+                .collect();
+            seen.sort_by_key(|v| v.0);
+            seen
+        };
         assert_eq!(
-            seen,
+            run(TissueStage::Infarct),
             vec![
                 (0, 0.0, STIMULUS_UA_PER_UF),
                 (1, 0.0, single_cell),
@@ -764,7 +763,11 @@ mod tests {
                 (3, 9.0, STIMULUS_UA_PER_UF),
             ]
         );
-        assert!(stimuli.iter().all(|s| !s.cells.is_empty()));
-        assert!(stimuli.iter().all(|s| s.duration_ms == STIMULUS_MS));
+        // Acute ischemia keeps the schedule's stimulus everywhere.
+        assert!(
+            run(TissueStage::AcuteIschemia)
+                .iter()
+                .all(|&(_, _, a)| a == STIMULUS_UA_PER_UF)
+        );
     }
 }

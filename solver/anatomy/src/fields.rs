@@ -137,11 +137,13 @@ pub fn endocardial_layer(mesh: &VoxelMesh, uvc: &Uvc, rules: &TissueRules) -> Ve
         .collect()
 }
 
-/// Sets `cell_type`, `conductivity_scale` (fast layer) and `iks_scale` from the coordinates.
+/// Sets `cell_type`, `conductivity_scale` (fast layer) and `iks_scale` from the coordinates,
+/// and returns the endocardial layer it found (the Purkinje-like schedule runs over it).
 /// Zones and their conductivity are left to [`crate::infarct`].
-pub fn apply_tissue_rules(mesh: &mut VoxelMesh, uvc: &Uvc, rules: &TissueRules) {
+pub fn apply_tissue_rules(mesh: &mut VoxelMesh, uvc: &Uvc, rules: &TissueRules) -> Vec<bool> {
     let layer = endocardial_layer(mesh, uvc, rules);
     set_tissue(mesh, uvc, rules, &layer);
+    layer
 }
 
 /// Everything the rules derive from the coordinates, the endocardial layer found once: cell
@@ -152,8 +154,7 @@ pub fn apply_rules_and_sites(
     uvc: &Uvc,
     rules: &TissueRules,
 ) -> Result<(Vec<ActivationSite>, Option<StimulusSchedule>), AnatomyError> {
-    let layer = endocardial_layer(mesh, uvc, rules);
-    set_tissue(mesh, uvc, rules, &layer);
+    let layer = apply_tissue_rules(mesh, uvc, rules);
     let sites = place_activation_sites(mesh, uvc, &standard_activation_sites(), &layer)?;
     let schedule = purkinje_schedule(mesh, uvc, &sites, rules.activation, &layer, None);
     Ok((sites, schedule))

@@ -130,7 +130,7 @@ pub fn apply(heart: &mut Heart, req: &InfarctRequest) -> Result<InfarctZone, Ana
         "the infarct's Purkinje speed over the healthy one, 0 (none) to 1",
     )?;
     let zone = locate(heart, req)?;
-    crate::fields::apply_tissue_rules(&mut heart.mesh, &heart.uvc, &heart.tissue_rules);
+    let layer = crate::fields::apply_tissue_rules(&mut heart.mesh, &heart.uvc, &heart.tissue_rules);
     heart.mesh.zone.iter_mut().for_each(|z| *z = Zone::Healthy);
     for &c in &zone.core_cells {
         heart.mesh.zone[c as usize] = Zone::InfarctCore;
@@ -143,13 +143,14 @@ pub fn apply(heart: &mut Heart, req: &InfarctRequest) -> Result<InfarctZone, Ana
             heart.mesh.conductivity_scale[c as usize] = 0.5;
         }
     }
-    reschedule(heart, req);
+    reschedule(heart, req, &layer);
     Ok(zone)
 }
 
-/// The Purkinje-like schedule through the zone as `req` says (healthy where it is not an
-/// infarct), so that a heart given another zone, or none, gets its own schedule back.
-fn reschedule(heart: &mut Heart, req: &InfarctRequest) {
+/// The Purkinje-like schedule over the endocardial `layer` through the zone as `req` says
+/// (healthy where it is not an infarct), so that a heart given another zone gets its own
+/// schedule back.
+fn reschedule(heart: &mut Heart, req: &InfarctRequest, layer: &[bool]) {
     let infarct = req.stage == Stage::Infarct;
     let fraction = req.purkinje_speed_fraction;
     let in_zone = |c: usize| heart.mesh.zone[c] != Zone::Healthy;
@@ -158,13 +159,12 @@ fn reschedule(heart: &mut Heart, req: &InfarctRequest) {
             .map(|c| if in_zone(c) { fraction } else { 1.0 })
             .collect()
     });
-    let layer = crate::fields::endocardial_layer(&heart.mesh, &heart.uvc, &heart.tissue_rules);
     let mut schedule = crate::fields::purkinje_schedule(
         &heart.mesh,
         &heart.uvc,
         &heart.activation_sites,
         heart.tissue_rules.activation,
-        &layer,
+        layer,
         speed.as_deref(),
     );
     if let Some(s) = schedule.as_mut().filter(|_| infarct && fraction == 0.0) {
