@@ -388,10 +388,27 @@ fn spawn_node(kind: &str, session: &str, params: &[&str]) -> Child {
     for p in params {
         c.args(["--param", p]);
     }
+    let log = std::fs::File::create(node_log(kind, session)).expect("node log");
     c.stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(log)
         .spawn()
         .expect("node starts")
+}
+
+/// Where [`spawn_node`] writes a node's log.
+fn node_log(kind: &str, session: &str) -> PathBuf {
+    temp_dir().join(format!("{session}-{kind}.log"))
+}
+
+/// The logs of `kinds`' nodes in `session`, for a failure message.
+fn node_logs(kinds: &[&str], session: &str) -> String {
+    kinds
+        .iter()
+        .map(|k| {
+            let text = std::fs::read_to_string(node_log(k, session)).unwrap_or_default();
+            format!("--- {k} node:\n{text}")
+        })
+        .collect()
 }
 
 fn wait_exit(child: &mut Child, what: &str, deadline: Instant) -> std::process::ExitStatus {
@@ -440,7 +457,12 @@ fn replay_into_fresh_nodes_reproduces_ecg_and_diagnosis() {
         ])
         .output()
         .expect("replay runs");
-    assert!(o.status.success(), "replay failed: {}", text(&o));
+    assert!(
+        o.status.success(),
+        "replay failed: {}\n{}",
+        text(&o),
+        node_logs(&["ecg", "diagnosis", "recorder"], &session)
+    );
     assert!(
         String::from_utf8_lossy(&o.stdout).contains("vm 601"),
         "{}",

@@ -214,7 +214,8 @@ fn check_session(s: &Session, bus: &[&str]) {
     );
     let solver = node(&list, "solver");
     assert_eq!(solver["kind"], "solver", "{list:#}");
-    assert_eq!(solver["state"], "running", "{list:#}");
+    // It waits for a node that never comes: it has not started stepping.
+    assert_eq!(solver["state"], "starting", "{list:#}");
     assert_eq!(solver["pid"], s.solver_pid, "{list:#}");
     assert!(
         solver["host"].as_str().is_some_and(|h| !h.is_empty()),

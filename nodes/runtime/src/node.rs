@@ -181,6 +181,10 @@ pub struct NodeContext {
     changes: Subscriber<ParamChange>,
     acks: Publisher<ParamAck>,
     last_status: Instant,
+    /// The state last reported, which [`NodeContext::tick`] repeats: a node that waits for its
+    /// inputs stays `starting` until it says it runs, so no peer that waits for it to run
+    /// (`wait_for`, `bag replay --wait-for`) sends before it reads.
+    state: NodeState,
     last_params: Instant,
     /// This node's liveliness token, where the transport has them (Zenoh): others learn at
     /// once when the process goes, without waiting for its status to stop.
@@ -228,6 +232,7 @@ impl NodeContext {
             params,
             shutdown,
             last_status: Instant::now(),
+            state: NodeState::Starting,
             last_params: Instant::now(),
             _alive: alive,
         };
@@ -248,6 +253,7 @@ impl NodeContext {
     /// Publishes a NodeStatus now.
     pub fn report(&mut self, state: NodeState, p: NodeProgress) -> Result<(), BusError> {
         self.last_status = Instant::now();
+        self.state = state;
         let mut msg = NodeStatus {
             header: Header {
                 sim_time_ms: p.sim_time_ms,
@@ -268,15 +274,15 @@ impl NodeContext {
         self.status.publish(&mut msg)
     }
 
-    /// Publishes progress at most every `every` and handles pending parameter changes;
-    /// returns the changes accepted since the last call.
+    /// Publishes progress, in the state last reported, at most every `every` and handles
+    /// pending parameter changes; returns the changes accepted since the last call.
     pub fn tick(
         &mut self,
         p: impl FnOnce() -> NodeProgress,
         every: Duration,
     ) -> Result<Vec<String>, BusError> {
         if self.last_status.elapsed() >= every {
-            self.report(NodeState::Running, p())?;
+            self.report(self.state, p())?;
         }
         if self.last_params.elapsed() >= Duration::from_millis(200) {
             self.last_params = Instant::now();

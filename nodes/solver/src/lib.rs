@@ -620,6 +620,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     if !ctx.wait_for_nodes(&wait_for, NodeState::Running)? {
         return Ok(());
     }
+    ctx.report(NodeState::Running, NodeProgress::default())?;
     let frames = run.frames();
     let started = Instant::now();
     let steps_per_frame = run.steps_per_frame();
