@@ -4,7 +4,6 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cardiotwin_clinical::Sex;
 use cardiotwin_solver::{CellSpec, Scenario};
 
 #[derive(Debug, clap::Subcommand)]
@@ -20,6 +19,10 @@ pub enum BenchCommand {
     /// Lead-field matrix build time and the per-sample ECG product (W * Vm) against the
     /// memory-bandwidth bound.
     Leadfield(LeadfieldArgs),
+    /// Recorded-ECG delineation scored against a folder of annotated WFDB records (the QT
+    /// Database's .q1c waves, .atr beats): sensitivity, positive predictivity and the error
+    /// of every fiducial.
+    Delineation(crate::delineate::DelineationBenchArgs),
     /// Hidden: the subscriber side of `bench bus`.
     #[command(hide = true)]
     BusPeer(crate::bench_bus::BusPeerArgs),
@@ -66,25 +69,6 @@ pub struct CellArgs {
     pub json: bool,
 }
 
-#[derive(Debug, clap::Args)]
-pub struct DelineateArgs {
-    /// CSV with header t_ms,I,II,...,V6 (any subset of leads), amplitudes in mV.
-    #[arg(long)]
-    pub csv: PathBuf,
-    /// F or M: selects the V2-V3 cut-points.
-    #[arg(long)]
-    pub sex: Sex,
-    /// Age in years (men under 40 have a higher V2-V3 cut-point).
-    #[arg(long)]
-    pub age: f64,
-    /// Start of the beat on the CSV's t_ms axis (default: the last beat).
-    #[arg(long)]
-    pub beat_start_ms: Option<f64>,
-    /// Print JSON.
-    #[arg(long)]
-    pub json: bool,
-}
-
 pub fn bench(cmd: BenchCommand) -> anyhow::Result<i32> {
     match cmd {
         BenchCommand::Bus(a) => crate::bench_bus::run(&a),
@@ -104,6 +88,7 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<i32> {
         }
         BenchCommand::Niederer(a) => crate::bench_solver::niederer(&a),
         BenchCommand::Ventricle(a) => crate::bench_solver::ventricle(&a),
+        BenchCommand::Delineation(a) => crate::delineate::bench(&a),
     }
 }
 
@@ -148,41 +133,6 @@ pub fn cell(a: &CellArgs) -> anyhow::Result<i32> {
             for (k, v) in o {
                 println!("  {k}: {v}");
             }
-        }
-    }
-    Ok(0)
-}
-
-pub fn delineate(a: &DelineateArgs) -> anyhow::Result<i32> {
-    let text =
-        std::fs::read_to_string(&a.csv).with_context(|| format!("reading {}", a.csv.display()))?;
-    let report = cardiotwin_clinical::delineate_csv(&text, a.sex, a.age, a.beat_start_ms)
-        .with_context(|| format!("{}", a.csv.display()))?;
-    if a.json {
-        println!("{}", report.to_json_pretty()?);
-    } else {
-        let d = &report.diagnosis;
-        println!(
-            "ST elevation: {} (leads {:?})",
-            d.st_elevation,
-            d.elevated_leads
-                .iter()
-                .map(|l| l.name())
-                .collect::<Vec<_>>()
-        );
-        println!(
-            "QRS prolonged: {}, max QRS {:?} ms; TpTe prolonged: {}",
-            d.qrs_prolonged, d.max_qrs_duration_ms, d.tpte_prolonged
-        );
-        for (l, r) in &report.leads {
-            println!(
-                "  {:>4}: QRS {:?}..{:?} ms, ST {:?} mV, T end {:?} ms",
-                l.name(),
-                r.qrs_onset_ms,
-                r.qrs_offset_ms,
-                r.st_mv,
-                r.t_end_ms
-            );
         }
     }
     Ok(0)

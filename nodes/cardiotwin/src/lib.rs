@@ -6,6 +6,7 @@ mod bench_bus;
 mod bench_solver;
 mod blindspot;
 mod commands;
+mod delineate;
 mod ecg_bag;
 mod introspect;
 mod launch;
@@ -49,8 +50,10 @@ pub enum Command {
     /// Recompute twelve-lead ECGs offline from a recorded session's VmFrames, for other
     /// electrode sets (`ecg --bag FILE --grid study|baseline|custom`).
     Ecg(ecg_bag::EcgArgs),
-    /// Delineate a twelve-lead ECG from a CSV file and diagnose ST elevation.
-    Delineate(commands::DelineateArgs),
+    /// Delineate an ECG: a recorded one (WFDB or CSV, any leads: every beat, P, QRS, T, a
+    /// median beat) or one simulated beat (--signal simulated); diagnose ST elevation with
+    /// --sex and --age.
+    Delineate(delineate::DelineateArgs),
     /// Inspect, repair and replay recorded session bags (MCAP): `bag info`, `bag repair`,
     /// `bag replay`.
     #[command(subcommand)]
@@ -129,7 +132,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Bench(b) => commands::bench(b),
         Command::Cell(a) => commands::cell(&a),
         Command::Ecg(a) => ecg_bag::run(&a),
-        Command::Delineate(a) => commands::delineate(&a),
+        Command::Delineate(a) => delineate::run(&a),
         Command::Bag(b) => bag::run(b),
         Command::Anatomy(a) => commands::anatomy(&a),
         Command::Param(c) => param::run(c),

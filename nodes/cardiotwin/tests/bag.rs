@@ -899,7 +899,15 @@ fn bag_export_writes_ecg_and_biomarker_csv() {
         .arg("delineate")
         .arg("--csv")
         .arg(&ecg_csv)
-        .args(["--sex", "F", "--age", "55", "--json"])
+        .args([
+            "--signal",
+            "simulated",
+            "--sex",
+            "F",
+            "--age",
+            "55",
+            "--json",
+        ])
         .output()
         .expect("runs");
     assert!(

@@ -423,7 +423,15 @@ fn delineate_reads_a_csv_and_refuses_a_malformed_one() {
         .arg("delineate")
         .arg("--csv")
         .arg(&good)
-        .args(["--sex", "F", "--age", "50", "--json"])
+        .args([
+            "--signal",
+            "simulated",
+            "--sex",
+            "F",
+            "--age",
+            "50",
+            "--json",
+        ])
         .output()
         .expect("runs");
     assert!(o.status.success(), "{}", stderr_of(&o));
@@ -448,7 +456,7 @@ fn delineate_reads_a_csv_and_refuses_a_malformed_one() {
         .arg("delineate")
         .arg("--csv")
         .arg(&bad)
-        .args(["--sex", "M", "--age", "60"])
+        .args(["--signal", "simulated", "--sex", "M", "--age", "60"])
         .output()
         .expect("runs");
     assert_eq!(o.status.code(), Some(1));
@@ -461,10 +469,151 @@ fn delineate_reads_a_csv_and_refuses_a_malformed_one() {
         .arg("delineate")
         .arg("--csv")
         .arg(&good)
-        .args(["--sex", "X", "--age", "60"])
+        .args(["--signal", "simulated", "--sex", "X", "--age", "60"])
         .output()
         .expect("runs");
     assert_eq!(o.status.code(), Some(2), "a bad --sex is a usage error");
+}
+
+/// A whole recorded record: WFDB with its own lead names, a CSV whose columns are mapped with
+/// --lead, every beat as CSV rows, and the errors and the closed pipe a script meets.
+#[test]
+fn delineate_reads_whole_recorded_records() {
+    let record = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/qtdb-dev/sel100");
+    let o = cardiotwin()
+        .args([
+            "delineate",
+            "--wfdb",
+            record,
+            "--sex",
+            "M",
+            "--age",
+            "69",
+            "--json",
+        ])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let d = &j["delineation"];
+    assert_eq!(
+        d["leads"],
+        serde_json::json!(["MLII", "V5"]),
+        "{}",
+        d["leads"]
+    );
+    let beats = d["beats"].as_array().expect("beats");
+    // The reference labels (.atr) hold 1134 beats in the 15 minutes.
+    assert!(
+        (1120..=1150).contains(&beats.len()),
+        "{} beats",
+        beats.len()
+    );
+    let qrs = beats[10]["fused"]["qrs_offset_ms"]
+        .as_f64()
+        .expect("QRS offset")
+        - beats[10]["fused"]["qrs_onset_ms"]
+            .as_f64()
+            .expect("QRS onset");
+    assert!((60.0..140.0).contains(&qrs), "QRS {qrs} ms");
+    assert!(
+        beats[10]["fused"]["p_peak_ms"].as_f64().is_some(),
+        "{}",
+        beats[10]
+    );
+    // MLII is no standard name: the diagnosis reads V5 alone until --lead II=MLII.
+    let read = |j: &serde_json::Value| {
+        j["diagnosis"]["thresholds_mv"]
+            .as_object()
+            .map(|m| m.keys().cloned().collect::<Vec<_>>())
+    };
+    assert_eq!(read(&j), Some(vec!["V5".to_string()]), "{}", j["diagnosis"]);
+    let o = cardiotwin()
+        .args([
+            "delineate",
+            "--wfdb",
+            record,
+            "--lead",
+            "II=MLII",
+            "--lead",
+            "V5=V5",
+        ])
+        .args(["--sex", "M", "--age", "69", "--json"])
+        .output()
+        .expect("runs");
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(j["delineation"]["leads"], serde_json::json!(["II", "V5"]));
+    assert_eq!(j["diagnosis"]["st_elevation"], false, "{}", j["diagnosis"]);
+    assert_eq!(read(&j), Some(vec!["II".to_string(), "V5".to_string()]));
+
+    // A CSV with its own column names, 500 Hz: a 1 Hz train of QRS-like bumps with T waves.
+    let bump = |t: f64, c: f64, w: f64| (-((t - c) / w).powi(2)).exp();
+    let mut csv = String::from("t_ms,MLII,resp\n");
+    for i in 0..5000 {
+        let t = f64::from(i) * 2.0;
+        let ph = t % 1000.0;
+        let v = 0.12 * bump(ph, 300.0, 20.0) + 1.2 * bump(ph, 450.0, 8.0)
+            - 0.25 * bump(ph, 470.0, 6.0)
+            + 0.3 * bump(ph, 700.0, 45.0);
+        csv.push_str(&format!("{t},{v},{}\n", (t / 3000.0).sin()));
+    }
+    let path = write_temp("strip.csv", &csv);
+    let o = cardiotwin()
+        .arg("delineate")
+        .arg("--csv")
+        .arg(&path)
+        .args(["--lead", "II=MLII", "--beats", "csv"])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    assert!(
+        stderr_of(&o).contains("resp"),
+        "the unread column is named: {}",
+        stderr_of(&o)
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    let rows: Vec<&str> = out.lines().collect();
+    assert!(
+        rows[0].starts_with("beat,r_peak_ms,rr_ms,p_onset_ms"),
+        "{out}"
+    );
+    assert!((8..=11).contains(&(rows.len() - 1)), "{out}");
+    let rr: f64 = rows[3]
+        .split(',')
+        .nth(2)
+        .and_then(|v| v.parse().ok())
+        .expect("rr");
+    assert!((rr - 1000.0).abs() < 5.0, "{out}");
+
+    let o = cardiotwin()
+        .arg("delineate")
+        .arg("--csv")
+        .arg(&path)
+        .args(["--lead", "II=ECG1"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr_of(&o).contains("ECG1") && stderr_of(&o).contains("strip.csv"),
+        "{}",
+        stderr_of(&o)
+    );
+    let o = cardiotwin()
+        .args(["delineate", "--wfdb", record, "--lead", "II"])
+        .output()
+        .expect("runs");
+    assert!(stderr_of(&o).contains("NAME=COLUMN"), "{}", stderr_of(&o));
+    // A reader that closes the pipe early ends the command quietly, without a panic.
+    let mut child = cardiotwin()
+        .args(["delineate", "--wfdb", record, "--beats", "jsonl"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawns");
+    drop(child.stdout.take());
+    let o = child.wait_with_output().expect("waits");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    assert!(!stderr_of(&o).contains("panicked"), "{}", stderr_of(&o));
 }
 
 /// `cardiotwin cell` prints the biomarker keys; `--trace` writes the last beat.

@@ -62,6 +62,81 @@ fn parse_cell(row: usize, column: usize, name: &str, cell: &str) -> Result<f64, 
 /// Parses the CSV text. Blank lines are skipped (they still count as rows for the numbering);
 /// `\r\n` line ends are accepted.
 pub fn parse_csv(text: &str) -> Result<Ecg, CsvError> {
+    let mut seen: Vec<Lead> = Vec::new();
+    let table = parse_columns(text, &[], &mut |column, name| match name.parse::<Lead>() {
+        Ok(lead) if lead != Lead::MinusAVR => {
+            if seen.contains(&lead) {
+                return Err(CsvError::DuplicateColumn {
+                    row: 1,
+                    column,
+                    name: name.to_owned(),
+                });
+            }
+            seen.push(lead);
+            Ok(true)
+        }
+        _ => Ok(false),
+    })?;
+    Ok(Ecg {
+        sample_rate_hz: table.sample_rate_hz,
+        t0_ms: table.t0_ms,
+        leads: seen
+            .into_iter()
+            .zip(table.columns.into_iter().map(|(_, v)| v))
+            .collect(),
+    })
+}
+
+/// A recorded ECG from a CSV with any column names: every column after `t_ms` is a lead of
+/// that name, or, when `leads` maps names to columns (`("II", "MLII")`), just those, renamed.
+/// Returns the ECG and the columns it did not read (for a warning); a mapped column that is
+/// missing is an error.
+pub fn parse_recorded_csv(
+    text: &str,
+    leads: &[(String, String)],
+) -> Result<(crate::record::RecordedEcg, Vec<String>), CsvError> {
+    let required: Vec<&str> = leads.iter().map(|(_, c)| c.as_str()).collect();
+    let table = parse_columns(text, &required, &mut |_, name| {
+        Ok(leads.is_empty() || leads.iter().any(|(_, c)| c == name))
+    })?;
+    let ignored: Vec<String> = table
+        .all_names
+        .iter()
+        .filter(|n| !table.columns.iter().any(|(c, _)| c == *n))
+        .cloned()
+        .collect();
+    let mut out = Vec::new();
+    for (column, samples_mv) in table.columns {
+        let name = leads
+            .iter()
+            .find(|(_, c)| *c == column)
+            .map_or(column, |(n, _)| n.clone());
+        out.push(crate::record::RecordedLead { name, samples_mv });
+    }
+    Ok((
+        crate::record::RecordedEcg {
+            rate_hz: table.sample_rate_hz,
+            leads: out,
+        },
+        ignored,
+    ))
+}
+
+/// The columns of a CSV that `select` chose (given the 1-based column and its name), checked
+/// row by row.
+struct Columns {
+    sample_rate_hz: f64,
+    t0_ms: f64,
+    /// Every column name after `t_ms`.
+    all_names: Vec<String>,
+    columns: Vec<(String, Vec<f64>)>,
+}
+
+fn parse_columns(
+    text: &str,
+    required: &[&str],
+    select: &mut dyn FnMut(usize, &str) -> Result<bool, CsvError>,
+) -> Result<Columns, CsvError> {
     let mut lines = text
         .lines()
         .enumerate()
@@ -77,36 +152,32 @@ pub fn parse_csv(text: &str) -> Result<Ecg, CsvError> {
             found: first.to_owned(),
         });
     }
-    // (column index, lead) for every recognised lead column.
-    let mut lead_columns: Vec<(usize, Lead)> = Vec::new();
+    let mut chosen: Vec<usize> = Vec::new();
     for (i, name) in names.iter().enumerate().skip(1) {
-        if *name == "t_ms" {
+        if *name == "t_ms" || names[1..i].contains(name) {
             return Err(CsvError::DuplicateColumn {
                 row: header_row,
                 column: i + 1,
                 name: (*name).to_owned(),
             });
         }
-        // "-aVR" is derived, never recorded: a column of that name is an extra column.
-        if let Ok(lead) = name.parse::<Lead>()
-            && lead != Lead::MinusAVR
-        {
-            if lead_columns.iter().any(|(_, l)| *l == lead) {
-                return Err(CsvError::DuplicateColumn {
-                    row: header_row,
-                    column: i + 1,
-                    name: (*name).to_owned(),
-                });
-            }
-            lead_columns.push((i, lead));
+        if select(i + 1, name)? {
+            chosen.push(i);
         }
     }
-    if lead_columns.is_empty() {
+    // The header alone decides these, before any row is read.
+    if let Some(missing) = required.iter().find(|r| !names[1..].contains(r)) {
+        return Err(CsvError::MissingColumn {
+            name: (*missing).to_owned(),
+            found: names[1..].join(","),
+        });
+    }
+    if chosen.is_empty() {
         return Err(CsvError::NoLeadColumns { row: header_row });
     }
 
     let mut times: Vec<f64> = Vec::new();
-    let mut columns: Vec<Vec<f64>> = vec![Vec::new(); lead_columns.len()];
+    let mut columns: Vec<Vec<f64>> = vec![Vec::new(); chosen.len()];
     let mut first_step: Option<f64> = None;
     for (row, line) in lines {
         let cells: Vec<&str> = line.split(',').collect();
@@ -141,7 +212,7 @@ pub fn parse_csv(text: &str) -> Result<Ecg, CsvError> {
             }
         }
         times.push(t);
-        for (k, (col, _)) in lead_columns.iter().enumerate() {
+        for (k, col) in chosen.iter().enumerate() {
             columns[k].push(parse_cell(row, col + 1, names[*col], cells[*col])?);
         }
     }
@@ -154,10 +225,15 @@ pub fn parse_csv(text: &str) -> Result<Ecg, CsvError> {
     // The mean step over the whole file is more precise than any single rounded step.
     let n = times.len();
     let mean_step_ms = (times[n - 1] - times[0]) / (n - 1) as f64;
-    Ok(Ecg {
+    Ok(Columns {
         sample_rate_hz: 1000.0 / mean_step_ms,
         t0_ms: times[0],
-        leads: lead_columns.iter().map(|(_, l)| *l).zip(columns).collect(),
+        all_names: names[1..].iter().map(|n| (*n).to_owned()).collect(),
+        columns: chosen
+            .iter()
+            .map(|&c| names[c].to_owned())
+            .zip(columns)
+            .collect(),
     })
 }
 

@@ -176,6 +176,9 @@ pub enum Flag {
     NoiseThresholdsRaised,
     /// The input was resampled to 1 kHz.
     Resampled,
+    /// Recorded ECGs: no deflection before the QRS clears the noise (atrial fibrillation, a
+    /// flat or buried P wave).
+    PWaveAbsent,
 }
 
 /// The thresholds a delineation used, so its decisions can be checked by hand.

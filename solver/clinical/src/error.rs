@@ -18,6 +18,14 @@ pub enum CsvError {
         /// The first field found there.
         found: String,
     },
+    /// A column asked for by name (`--lead NAME=COLUMN`) that the header lacks.
+    #[error("no column {name:?} (the header has {found})")]
+    MissingColumn {
+        /// The column asked for.
+        name: String,
+        /// The header's columns after t_ms.
+        found: String,
+    },
     /// The header names no standard lead, so there is nothing to delineate.
     #[error("row {row}: the header names no lead (I, II, III, aVR, aVL, aVF, V1..V6)")]
     NoLeadColumns {
@@ -216,6 +224,9 @@ pub enum ClinicalError {
         /// Trace length.
         trace_ms: f64,
     },
+    /// A recorded ECG that cannot be delineated as a whole (what is wrong, named).
+    #[error("{0}")]
+    RecordInput(String),
     /// A beat too short for the sliding windows of the method.
     #[error("beat of {samples} samples at 1 kHz; at least {min} are needed")]
     BeatTooShort {

@@ -10,8 +10,10 @@ pub mod delineate;
 pub mod diagnosis;
 pub mod error;
 pub mod lead;
+pub mod record;
 pub mod report;
 pub mod resample;
+pub mod score;
 pub mod wfdb;
 
 use std::collections::BTreeMap;
@@ -28,6 +30,10 @@ pub use crate::diagnosis::{
 };
 pub use crate::error::{ClinicalError, CsvError, WfdbError};
 pub use crate::lead::Lead;
+pub use crate::record::{
+    Fiducials, LeadBeat, MedianBeat, RecordBeat, RecordConfig, RecordDelineation, RecordedEcg,
+    RecordedLead, delineate_record, detect_beats,
+};
 pub use crate::report::{LeadReport, Report};
 
 /// Delineates and diagnoses an ECG, end to end: the library side of
