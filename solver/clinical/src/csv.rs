@@ -63,20 +63,24 @@ fn parse_cell(row: usize, column: usize, name: &str, cell: &str) -> Result<f64, 
 /// `\r\n` line ends are accepted.
 pub fn parse_csv(text: &str) -> Result<Ecg, CsvError> {
     let mut seen: Vec<Lead> = Vec::new();
-    let table = parse_columns(text, &[], &mut |column, name| match name.parse::<Lead>() {
-        Ok(lead) if lead != Lead::MinusAVR => {
-            if seen.contains(&lead) {
-                return Err(CsvError::DuplicateColumn {
-                    row: 1,
-                    column,
-                    name: name.to_owned(),
-                });
+    let table = parse_columns(
+        text,
+        &[],
+        &mut |row, column, name| match name.parse::<Lead>() {
+            Ok(lead) if lead != Lead::MinusAVR => {
+                if seen.contains(&lead) {
+                    return Err(CsvError::DuplicateColumn {
+                        row,
+                        column,
+                        name: name.to_owned(),
+                    });
+                }
+                seen.push(lead);
+                Ok(true)
             }
-            seen.push(lead);
-            Ok(true)
-        }
-        _ => Ok(false),
-    })?;
+            _ => Ok(false),
+        },
+    )?;
     Ok(Ecg {
         sample_rate_hz: table.sample_rate_hz,
         t0_ms: table.t0_ms,
@@ -96,7 +100,7 @@ pub fn parse_recorded_csv(
     leads: &[(String, String)],
 ) -> Result<(crate::record::RecordedEcg, Vec<String>), CsvError> {
     let required: Vec<&str> = leads.iter().map(|(_, c)| c.as_str()).collect();
-    let table = parse_columns(text, &required, &mut |_, name| {
+    let table = parse_columns(text, &required, &mut |_, _, name| {
         Ok(leads.is_empty() || leads.iter().any(|(_, c)| c == name))
     })?;
     let ignored: Vec<String> = table
@@ -122,8 +126,8 @@ pub fn parse_recorded_csv(
     ))
 }
 
-/// The columns of a CSV that `select` chose (given the 1-based column and its name), checked
-/// row by row.
+/// The columns of a CSV that `select` chose (given the header's row, the 1-based column and its
+/// name), checked row by row.
 struct Columns {
     sample_rate_hz: f64,
     t0_ms: f64,
@@ -135,7 +139,7 @@ struct Columns {
 fn parse_columns(
     text: &str,
     required: &[&str],
-    select: &mut dyn FnMut(usize, &str) -> Result<bool, CsvError>,
+    select: &mut dyn FnMut(usize, usize, &str) -> Result<bool, CsvError>,
 ) -> Result<Columns, CsvError> {
     let mut lines = text
         .lines()
@@ -161,7 +165,7 @@ fn parse_columns(
                 name: (*name).to_owned(),
             });
         }
-        if select(i + 1, name)? {
+        if select(header_row, i + 1, name)? {
             chosen.push(i);
         }
     }

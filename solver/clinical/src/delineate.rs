@@ -332,7 +332,7 @@ fn median(values: &[f64]) -> f64 {
 /// Moving average over `[c - h, c + h]` (clipped at the ends); applied twice it is a
 /// triangular low-pass that keeps the waves' timing (it is symmetric) while cutting the
 /// sample-to-sample noise that dominates a second derivative.
-fn box_filter(x: &[f64], h: usize) -> Vec<f64> {
+pub(crate) fn box_filter(x: &[f64], h: usize) -> Vec<f64> {
     let n = x.len();
     let mut prefix = Vec::with_capacity(n + 1);
     prefix.push(0.0);

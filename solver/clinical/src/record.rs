@@ -15,15 +15,15 @@
 //!   back) and the QRS onset, measured from the line joining the two ends of that segment,
 //!   low-passed; onset and offset where it falls to a fraction of its height. Absent (with a
 //!   flag) when no deflection clears the noise, as in atrial fibrillation or a flat P.
-//! - **Leads fused** as for a global measurement: the earliest QRS onset, the latest QRS
-//!   offset, the T wave of the lead whose T is largest relative to its QRS, the P wave of the
-//!   lead whose P is largest relative to its noise.
+//! - **Leads fused**: each time the median over the leads that found it (so one lead's outlier
+//!   does not move it); amplitudes from the lead with the clearest P, the largest T relative to
+//!   its QRS, the largest |ST|.
 //!
 //! Everything runs at 1 kHz (the record is resampled once), so indices are ms.
 
 use serde::{Deserialize, Serialize};
 
-use crate::delineate::{DelineationConfig, Flag, LeadDelineation, delineate_beat};
+use crate::delineate::{DelineationConfig, Flag, LeadDelineation, box_filter, delineate_beat};
 use crate::error::ClinicalError;
 use crate::resample::resample_to_1khz;
 
@@ -51,8 +51,10 @@ pub struct RecordConfig {
     pub refractory_ms: f64,
     /// The beat window starts this long before the R peak, ms.
     pub window_before_r_ms: f64,
-    /// ... and ends this fraction of the way to the next R peak.
+    /// ... and ends this fraction of the way to the next R peak, ...
     pub window_rr_fraction: f64,
+    /// ... but at most this long after it, ms (a pause must not stretch the T search).
+    pub window_max_after_r_ms: f64,
     /// P search: at most this long before the QRS onset, ms.
     pub p_search_ms: f64,
     /// P onset and offset: where the P wave falls to this fraction of its height.
@@ -66,10 +68,18 @@ pub struct RecordConfig {
 impl Default for RecordConfig {
     fn default() -> Self {
         Self {
-            delineation: DelineationConfig::noise_aware(),
+            // A wider low-pass than a single beat needs (+-10 ms twice, about 25 Hz): whole
+            // records carry more noise than the windows the noise-aware mode was set on, and
+            // on the development records it steadied every fiducial (T end SD 31.6 -> 29.0 ms,
+            // QRS offset 9.5 -> 8.6 ms).
+            delineation: DelineationConfig {
+                smoothing_half_width_ms: 10,
+                ..DelineationConfig::noise_aware()
+            },
             refractory_ms: 200.0,
             window_before_r_ms: 120.0,
             window_rr_fraction: 0.62,
+            window_max_after_r_ms: 800.0,
             p_search_ms: 400.0,
             p_edge_fraction: 0.2,
             p_min_mv: 0.02,
@@ -261,7 +271,8 @@ impl Biquad {
 }
 
 /// Pan-Tompkins integrated QRS energy of one lead at 1 kHz, normalised by its typical QRS
-/// peak (the median of its one-second maxima), and the band-passed lead.
+/// peak (the median of its two-second maxima: most hold a QRS down to 30 beats a minute), and
+/// the band-passed lead.
 fn qrs_energy(x: &[f64]) -> (Vec<f64>, Vec<f64>) {
     let start = x.first().copied().unwrap_or(0.0);
     let centred: Vec<f64> = x.iter().map(|v| v - start).collect();
@@ -286,7 +297,7 @@ fn qrs_energy(x: &[f64]) -> (Vec<f64>, Vec<f64>) {
         mwi.push(acc.max(0.0) / WINDOW as f64);
     }
     let mut maxima: Vec<f64> = mwi
-        .chunks(1000)
+        .chunks(2000)
         .map(|c| c.iter().fold(0.0_f64, |m, v| m.max(*v)))
         .collect();
     maxima.sort_by(f64::total_cmp);
@@ -360,6 +371,9 @@ pub fn detect_beats(leads_1khz: &[Vec<f64>], refractory_ms: f64) -> Vec<usize> {
             {
                 spk = 0.25 * energy[m] + 0.75 * spk;
                 rr.push(m - last);
+                if rr.len() > 8 {
+                    rr.remove(0);
+                }
                 beats.push(m);
                 last_slope = slope(m);
             }
@@ -414,24 +428,7 @@ struct PWave {
 
 /// Box filter over +-h, applied twice (a triangular low-pass).
 fn smooth(x: &[f64], h: usize) -> Vec<f64> {
-    let once = |x: &[f64]| -> Vec<f64> {
-        let n = x.len();
-        let mut prefix = Vec::with_capacity(n + 1);
-        prefix.push(0.0);
-        let mut acc = 0.0;
-        for v in x {
-            acc += v;
-            prefix.push(acc);
-        }
-        (0..n)
-            .map(|c| {
-                let lo = c.saturating_sub(h);
-                let hi = (c + h + 1).min(n);
-                (prefix[hi] - prefix[lo]) / (hi - lo) as f64
-            })
-            .collect()
-    };
-    once(&once(x))
+    box_filter(&box_filter(x, h), h)
 }
 
 /// The P wave of `x` (1 kHz) in `from..to` (`to` the QRS onset), if one clears the noise.
@@ -514,7 +511,8 @@ pub fn delineate_record(
         let (Some(start), Some(rr_next)) = (r.checked_sub(before), rr_next) else {
             continue;
         };
-        let end = (r + (cfg.window_rr_fraction * rr_next as f64).round() as usize).min(n);
+        let after = (cfg.window_rr_fraction * rr_next as f64).min(cfg.window_max_after_r_ms);
+        let end = (r + after.round() as usize).min(n);
         if end <= start + crate::delineate::MIN_BEAT_SAMPLES {
             continue;
         }
@@ -610,7 +608,9 @@ fn median_beat(
     rr.sort_unstable();
     let rr_med = rr[rr.len() / 2];
     let pre = ((0.4 * rr_med as f64) as usize).max(cfg.window_before_r_ms.round() as usize + 60);
-    let post = (cfg.window_rr_fraction * rr_med as f64).round() as usize;
+    let post = (cfg.window_rr_fraction * rr_med as f64)
+        .min(cfg.window_max_after_r_ms)
+        .round() as usize;
     let n = leads[0].len();
     let fits: Vec<usize> = r_peaks
         .iter()
@@ -698,41 +698,41 @@ fn fiducials_of(d: &LeadDelineation, start_ms: f64) -> Fiducials {
     }
 }
 
-/// The leads of one beat fused into one global set of fiducials.
+/// The leads of one beat fused into one set of fiducials: each time the median over the leads
+/// that found it (the mean of the middle two for an even count), so one lead's outlier does not
+/// move it; amplitudes from the lead with the clearest wave (P), the largest T relative to its
+/// QRS, the largest |ST|.
 fn fuse(leads: &[(LeadBeat, f64)], p_snr: &[Option<f64>], r_ms: f64) -> Fiducials {
     let fid = |i: usize| &leads[i].0.fiducials;
-    let all = 0..leads.len();
-    let qrs_onset_ms = all
-        .clone()
-        .filter_map(|i| fid(i).qrs_onset_ms)
-        .reduce(f64::min);
-    let qrs_offset_ms = all
-        .clone()
-        .filter_map(|i| fid(i).qrs_offset_ms)
-        .reduce(f64::max);
-    let t_lead = all
-        .clone()
-        .filter(|&i| fid(i).t_end_ms.is_some())
-        .max_by(|&a, &b| leads[a].1.total_cmp(&leads[b].1));
-    let p_lead = all
-        .clone()
-        .filter_map(|i| p_snr[i].map(|s| (i, s)))
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .map(|(i, _)| i);
-    let st_lead = all.max_by(|&a, &b| {
-        let st = |i: usize| fid(i).st_mv.map_or(0.0, f64::abs);
-        st(a).total_cmp(&st(b))
-    });
+    let median = |pick: fn(&Fiducials) -> Option<f64>| {
+        let mut v: Vec<f64> = (0..leads.len()).filter_map(|i| pick(fid(i))).collect();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        match n {
+            0 => None,
+            _ if n % 2 == 1 => Some(v[n / 2]),
+            _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
+        }
+    };
+    let best = |score: &dyn Fn(usize) -> Option<f64>| {
+        (0..leads.len())
+            .filter_map(|i| score(i).map(|s| (i, s)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, _)| i)
+    };
+    let p_lead = best(&|i| p_snr[i]);
+    let t_lead = best(&|i| fid(i).t_amplitude_mv.map(|_| leads[i].1));
+    let st_lead = best(&|i| fid(i).st_mv.map(f64::abs));
     Fiducials {
-        p_onset_ms: p_lead.and_then(|i| fid(i).p_onset_ms),
-        p_peak_ms: p_lead.and_then(|i| fid(i).p_peak_ms),
-        p_offset_ms: p_lead.and_then(|i| fid(i).p_offset_ms),
+        p_onset_ms: median(|f| f.p_onset_ms),
+        p_peak_ms: median(|f| f.p_peak_ms),
+        p_offset_ms: median(|f| f.p_offset_ms),
         p_amplitude_mv: p_lead.and_then(|i| fid(i).p_amplitude_mv),
-        qrs_onset_ms,
+        qrs_onset_ms: median(|f| f.qrs_onset_ms),
         r_peak_ms: Some(r_ms),
-        qrs_offset_ms,
-        t_peak_ms: t_lead.and_then(|i| fid(i).t_peak_ms),
-        t_end_ms: t_lead.and_then(|i| fid(i).t_end_ms),
+        qrs_offset_ms: median(|f| f.qrs_offset_ms),
+        t_peak_ms: median(|f| f.t_peak_ms),
+        t_end_ms: median(|f| f.t_end_ms),
         t_amplitude_mv: t_lead.and_then(|i| fid(i).t_amplitude_mv),
         st_mv: st_lead.and_then(|i| fid(i).st_mv),
     }

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use cardiotwin_clinical::score::{
-    Fiducial, annotated_beats, beat_detection, score_record, summarise,
+    Fiducial, FiducialSummary, annotated_beats, beat_detection, score_record, summarise,
 };
 use cardiotwin_clinical::wfdb::{read_annotations, read_record};
 use cardiotwin_clinical::{RecordConfig, RecordedEcg, RecordedLead, delineate_record};
@@ -89,25 +89,36 @@ fn whole_records_against_the_cardiologist() {
         }
     }
     // Measured on these records (best lead, the Martinez protocol; errors = delineator minus
-    // cardiologist, ms): P on +8.6 +- 22.7, P peak +0.4 +- 21.1, P off -6.8 +- 23.3, QRS on
-    // +3.0 +- 7.9, QRS off +0.7 +- 9.5, T peak -4.2 +- 28.8, T end -9.2 +- 31.6, every wave
-    // found in 259-261 of 261 beats; beats 99.96% / 99.96%. The bounds keep a margin over
+    // cardiologist, ms): P on +9.1 +- 18.9, P peak +1.1 +- 18.0, P off -5.7 +- 18.9, QRS on
+    // +0.7 +- 7.8, QRS off +1.4 +- 8.6, T peak -3.5 +- 24.1, T end -7.9 +- 29.0, every wave
+    // found in 258-261 of 261 beats; beats 99.96% / 99.96%. The bounds keep a margin over
     // those figures so that a regression shows.
     assert!(
         matched * 1000 >= annotated * 995 && matched * 1000 >= detected * 995,
         "beats: {matched} matched of {annotated} annotated, {detected} detected"
     );
     let bounds = [
-        (Fiducial::POnset, 12.0, 28.0),
-        (Fiducial::PPeak, 5.0, 26.0),
-        (Fiducial::POffset, 10.0, 28.0),
-        (Fiducial::QrsOnset, 5.0, 10.0),
-        (Fiducial::QrsOffset, 5.0, 12.0),
-        (Fiducial::TPeak, 8.0, 35.0),
-        (Fiducial::TEnd, 14.0, 38.0),
+        (Fiducial::POnset, 12.0, 24.0),
+        (Fiducial::PPeak, 5.0, 23.0),
+        (Fiducial::POffset, 9.0, 24.0),
+        (Fiducial::QrsOnset, 4.0, 10.0),
+        (Fiducial::QrsOffset, 4.0, 11.0),
+        (Fiducial::TPeak, 7.0, 30.0),
+        (Fiducial::TEnd, 12.0, 35.0),
     ];
-    let summary = summarise(&scored, true);
-    for (f, mean_bound, sd_bound) in bounds {
+    // The fused leads, what the command prints: QRS on +0.8 +- 9.2, off +2.4 +- 12.8, T end
+    // -1.1 +- 40.9 ms.
+    let fused_bounds = [
+        (Fiducial::QrsOnset, 4.0, 12.0),
+        (Fiducial::QrsOffset, 6.0, 15.0),
+        (Fiducial::TEnd, 8.0, 48.0),
+    ];
+    check(&summarise(&scored, true), &bounds);
+    check(&summarise(&scored, false), &fused_bounds);
+}
+
+fn check(summary: &[FiducialSummary], bounds: &[(Fiducial, f64, f64)]) {
+    for &(f, mean_bound, sd_bound) in bounds {
         let s = summary
             .iter()
             .find(|s| s.fiducial == f)
