@@ -603,6 +603,19 @@ fn delineate_reads_whole_recorded_records() {
         .output()
         .expect("runs");
     assert!(stderr_of(&o).contains("NAME=COLUMN"), "{}", stderr_of(&o));
+    // A record with no beat says so.
+    let mut flat = String::from("t_ms,II\n");
+    for i in 0..3000 {
+        flat.push_str(&format!("{i},0.01\n"));
+    }
+    let o = cardiotwin()
+        .arg("delineate")
+        .arg("--csv")
+        .arg(write_temp("flat.csv", &flat))
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr_of(&o).contains("no beat found"), "{}", stderr_of(&o));
     // A reader that closes the pipe early ends the command quietly, without a panic.
     let mut child = cardiotwin()
         .args(["delineate", "--wfdb", record, "--beats", "jsonl"])
