@@ -146,6 +146,7 @@ pub fn run(a: &StudyArgs) -> anyhow::Result<i32> {
             job: None,
             slurm: false,
             slurm_cpus: 1,
+            submit: false,
             bag: None,
             fresh: a.fresh,
             worker_timeout_s: a.worker_timeout_s,

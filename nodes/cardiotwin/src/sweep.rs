@@ -40,6 +40,10 @@ pub struct SweepArgs {
     /// CPUs per Slurm task (match the solver's `threads`).
     #[arg(long, default_value_t = 1)]
     pub slurm_cpus: usize,
+    /// With --slurm: submit the array with sbatch, follow it to the end with a progress bar,
+    /// then merge the results (a task that failed is named with its log).
+    #[arg(long, requires = "slurm")]
+    pub submit: bool,
     /// Record the sweep's session (jobs, results, ECGs, diagnoses, status) to this MCAP bag.
     #[arg(long, value_name = "FILE")]
     pub bag: Option<PathBuf>,
@@ -76,7 +80,19 @@ pub fn run(a: &SweepArgs) -> anyhow::Result<i32> {
     let file = a.file.as_deref().context("a sweep file is required")?;
     let spec = SweepSpec::load(file)?;
     if a.slurm {
-        return write_slurm(&spec, file, a.slurm_cpus);
+        let script = write_slurm(&spec, file, a.slurm_cpus)?;
+        if !a.submit {
+            println!(
+                "{}: {} array tasks; submit with `sbatch {}` (or `cardiotwin sweep {} --slurm --submit`), then `cardiotwin sweep collect {}`",
+                script.display(),
+                spec.jobs().len(),
+                script.display(),
+                file.display(),
+                spec.output_dir().display()
+            );
+            return Ok(0);
+        }
+        return submit_and_follow(&spec, &script, a.json);
     }
     if let Some(i) = a.job {
         return one_job(&spec, i, a.json);
@@ -118,23 +134,58 @@ fn collect(dir: &Path, json: bool) -> anyhow::Result<i32> {
     Ok(0)
 }
 
-fn write_slurm(spec: &SweepSpec, file: &Path, cpus: usize) -> anyhow::Result<i32> {
+/// Writes `<output>/sweep.sbatch` (and the folder its tasks log to); the script's path.
+fn write_slurm(spec: &SweepSpec, file: &Path, cpus: usize) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the cardiotwin binary")?;
     let cwd = std::env::current_dir().context("the working directory")?;
     let abs_file = std::fs::canonicalize(file).with_context(|| file.display().to_string())?;
     let script = slurm::job_array_script(spec, &exe, &abs_file, &cwd, cpus.max(1))?;
-    let dir = spec.output_dir();
-    std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
-    let path = dir.join("sweep.sbatch");
+    let logs = slurm::log_dir(spec, &cwd);
+    std::fs::create_dir_all(&logs).with_context(|| logs.display().to_string())?;
+    let path = spec.output_dir().join("sweep.sbatch");
     std::fs::write(&path, script).with_context(|| path.display().to_string())?;
-    println!(
-        "{}: {} array tasks; submit with `sbatch {}`, then `cardiotwin sweep collect {}`",
-        path.display(),
-        spec.jobs().len(),
-        path.display(),
-        dir.display()
+    Ok(path)
+}
+
+/// `sweep --slurm --submit`: sbatch, then the array followed through the result files as
+/// they appear and squeue until no task is left, then the merge.
+fn submit_and_follow(spec: &SweepSpec, script: &Path, json: bool) -> anyhow::Result<i32> {
+    let n = spec.jobs().len();
+    let dir = spec.output_dir();
+    let store = ResultStore::open(dir)?;
+    let id = slurm::submit(script)?;
+    eprintln!("submitted array {id}: {n} tasks ({})", script.display());
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} jobs, {elapsed} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    Ok(0)
+    loop {
+        let done = store.finished()?.len();
+        bar.set_position(done as u64);
+        let left = slurm::unfinished_tasks(&id)?;
+        bar.set_message(format!("{left} tasks queued or running"));
+        if left == 0 {
+            break;
+        }
+        std::thread::sleep(Duration::from_secs(2));
+    }
+    bar.finish_and_clear();
+    let finished = store.finished()?;
+    let missing: Vec<String> = spec
+        .jobs()
+        .iter()
+        .filter(|j| !finished.contains_key(&j.id))
+        .map(|j| format!("{} ({})", j.index, j.id))
+        .collect();
+    if !missing.is_empty() {
+        anyhow::bail!(
+            "array {id} ended without the results of job(s) {}: see {}/{id}_<job>.log; resubmitting runs only what is missing",
+            missing.join(", "),
+            dir.join("slurm").display()
+        );
+    }
+    collect(dir, json)
 }
 
 fn one_job(spec: &SweepSpec, i: usize, json: bool) -> anyhow::Result<i32> {

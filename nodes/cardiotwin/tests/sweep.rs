@@ -621,3 +621,155 @@ fn a_worker_refuses_a_tampered_job_from_the_bus_and_does_the_next() {
         "{done:?}\n{log:#?}"
     );
 }
+
+/// A Slurm whose node can take a job, or None with the reason (a failure instead when
+/// CARDIOTWIN_REQUIRE_SLURM is set: `.ci/run` starts a one-node cluster with `.ci/slurm-up`).
+fn slurm_cluster() -> Option<()> {
+    let why = match std::process::Command::new("sinfo")
+        .args(["-h", "-o", "%T"])
+        .output()
+    {
+        Err(e) => format!("sinfo cannot run ({e}): Slurm is not installed"),
+        Ok(o) if !o.status.success() => format!(
+            "sinfo failed: {} (no slurmctld running?)",
+            String::from_utf8_lossy(&o.stderr).trim()
+        ),
+        Ok(o) => {
+            let states = String::from_utf8_lossy(&o.stdout).to_string();
+            if states
+                .lines()
+                .any(|s| matches!(s.trim(), "idle" | "mixed" | "allocated"))
+            {
+                return Some(());
+            }
+            format!("no Slurm node is up (sinfo: {states:?})")
+        }
+    };
+    assert!(
+        std::env::var_os("CARDIOTWIN_REQUIRE_SLURM").is_none(),
+        "CARDIOTWIN_REQUIRE_SLURM is set but {why}"
+    );
+    println!("SKIPPED: {why}; `.ci/slurm-up` starts a one-node cluster");
+    None
+}
+
+/// The sweep submitted to a real Slurm as a job array and followed to the end: the script
+/// passes `sbatch --test-only`, a task requeued while it runs (`scontrol requeue`, as a node
+/// failure would) runs again, every result is stored once, and the merged tables equal those
+/// of the same sweep run locally.
+#[test]
+fn a_sweep_runs_as_a_slurm_array_with_a_requeued_task() {
+    if slurm_cluster().is_none() {
+        return;
+    }
+    let (file, out) = sweep_file("slurm-array", "");
+    let o = cardiotwin()
+        .args(["sweep", "--slurm"])
+        .arg(&file)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let script = out.join("sweep.sbatch");
+    let o = std::process::Command::new("sbatch")
+        .arg("--test-only")
+        .arg(&script)
+        .output()
+        .expect("sbatch runs");
+    assert!(o.status.success(), "sbatch --test-only: {}", stderr_of(&o));
+
+    let mut submit = cardiotwin();
+    submit
+        .args(["sweep", "--slurm", "--submit", "--json"])
+        .arg(&file);
+    let (mut child, log) = spawn_logged(submit);
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let mut array = None;
+    while array.is_none() {
+        assert!(Instant::now() < deadline, "no array submitted");
+        if let Ok(l) = log.recv_timeout(Duration::from_secs(1))
+            && let Some(rest) = l.strip_prefix("submitted array ")
+        {
+            array = rest.split(':').next().map(String::from);
+        }
+    }
+    let array = array.expect("array id");
+    // Requeue the first task seen running.
+    let mut requeued = None;
+    while requeued.is_none() && Instant::now() < deadline {
+        let o = std::process::Command::new("squeue")
+            .args(["-h", "-r", "-j", &array, "-o", "%i %T"])
+            .output()
+            .expect("squeue");
+        let text = String::from_utf8_lossy(&o.stdout).to_string();
+        if let Some(task) = text
+            .lines()
+            .find(|l| l.ends_with(" RUNNING"))
+            .and_then(|l| l.split(' ').next())
+        {
+            let o = std::process::Command::new("scontrol")
+                .args(["requeue", task])
+                .output()
+                .expect("scontrol");
+            assert!(
+                o.status.success(),
+                "scontrol requeue {task}: {}",
+                stderr_of(&o)
+            );
+            requeued = Some(task.to_string());
+        } else if text.trim().is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(requeued.is_some(), "no task was seen running to requeue");
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the submitted sweep did not finish"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(&mut child.stdout.take().expect("stdout"), &mut stdout)
+        .expect("stdout");
+    let lines: Vec<String> = log.try_iter().collect();
+    assert!(status.success(), "{}", lines.join("\n"));
+    let v: Value = serde_json::from_str(&stdout).expect("JSON summary");
+    assert_eq!(v["tables"]["jobs"], 4, "{v}");
+    assert_complete(&out, 4);
+    assert_eq!(
+        std::fs::read_dir(out.join("jobs")).expect("jobs").count(),
+        4,
+        "one result file per job"
+    );
+
+    // The same sweep, local workers, another folder: the same tables.
+    let local_out = out.with_file_name("local-out");
+    let local_file = file.with_file_name("local.toml");
+    let text = std::fs::read_to_string(&file).expect("read");
+    std::fs::write(
+        &local_file,
+        text.replace(
+            &format!("{}\"", out.display()),
+            &format!("{}\"", local_out.display()),
+        ),
+    )
+    .expect("write");
+    let o = cardiotwin()
+        .args(["sweep", "--workers", "1"])
+        .arg(&local_file)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    for table in ["results.csv", "results.jsonl"] {
+        let a = std::fs::read_to_string(out.join(table)).expect("slurm table");
+        let b = std::fs::read_to_string(local_out.join(table)).expect("local table");
+        assert!(
+            a == b,
+            "{table} differs between the Slurm array and the local run"
+        );
+    }
+}

@@ -58,6 +58,8 @@ pub enum SweepError {
     Job { job: String, message: String },
     #[error("cancelled")]
     Cancelled,
+    #[error("slurm: {message}")]
+    Slurm { message: String },
     #[error(
         "no sweep worker joined session {session:?} in {waited_s} s: start workers with `cardiotwin node worker --session {session}` (or `cardiotwin sweep --workers N`)"
     )]
