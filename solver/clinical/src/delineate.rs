@@ -368,42 +368,63 @@ fn detrend(x: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// Delineates one beat of one lead. `beat` is at 1 kHz with index 0 at the beat start (the
-/// stimulus of a simulation); times in the result are ms from the beat start.
-/// `max_activation_time_ms` (from the beat start) enables the SM1.6 offset check.
-pub fn delineate_beat(
-    beat: &[f64],
-    config: &DelineationConfig,
-    max_activation_time_ms: Option<f64>,
-) -> Result<LeadDelineation, ClinicalError> {
-    let n = beat.len();
-    if n < MIN_BEAT_SAMPLES {
-        return Err(ClinicalError::BeatTooShort {
-            samples: n,
-            min: MIN_BEAT_SAMPLES,
-        });
-    }
-    let noise_aware = config.mode == ThresholdMode::NoiseAware;
-    let x: Vec<f64> = if noise_aware {
-        let mut y = detrend(beat);
-        let h = config.smoothing_half_width_ms;
-        if h > 0 {
-            y = box_filter(&box_filter(&y, h), h);
-        }
-        y
-    } else {
-        beat.to_vec()
-    };
-    let mut flags = Vec::new();
-    let scale = x.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-    if !(scale.is_finite() && scale > 0.0) {
-        return Ok(LeadDelineation::empty(vec![Flag::FlatLead]));
-    }
-    let dv = gradient(&x);
-    let d2 = gradient(&dv);
-    let wd2 = WindowMean::new(&d2);
-    let wdv = WindowMean::new(&dv);
+/// One beat ready for the searches: the signal (detrended and smoothed in NoiseAware mode)
+/// and its windowed derivative statistics.
+struct BeatSignal {
+    x: Vec<f64>,
+    wd2: WindowMean,
+    wdv: WindowMean,
+    /// Mean |dV| over +-3 samples at every centre.
+    slope3: Vec<f64>,
+    noise_aware: bool,
+}
 
+impl BeatSignal {
+    fn new(beat: &[f64], config: &DelineationConfig) -> Self {
+        let noise_aware = config.mode == ThresholdMode::NoiseAware;
+        let x: Vec<f64> = if noise_aware {
+            let mut y = detrend(beat);
+            let h = config.smoothing_half_width_ms;
+            if h > 0 {
+                y = box_filter(&box_filter(&y, h), h);
+            }
+            y
+        } else {
+            beat.to_vec()
+        };
+        let dv = gradient(&x);
+        let d2 = gradient(&dv);
+        let wd2 = WindowMean::new(&d2);
+        let wdv = WindowMean::new(&dv);
+        let slope3 = wdv.all(ONSET_HALF);
+        Self {
+            x,
+            wd2,
+            wdv,
+            slope3,
+            noise_aware,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    /// Flat as the QRS-offset criteria define it (small slope and small curvature).
+    fn flat_at(&self, c: usize, th: &Thresholds) -> bool {
+        self.wd2.at(c, OFFSET_D2_HALF) < th.qrs_offset_d2
+            && self.wdv.at(c, OFFSET_DV_HALF) < th.qrs_offset_dv
+    }
+}
+
+/// The thresholds: multiples of the lead scale, and in NoiseAware mode held above the noise
+/// floor of their own statistic.
+fn thresholds(
+    s: &BeatSignal,
+    scale: f64,
+    config: &DelineationConfig,
+    flags: &mut Vec<Flag>,
+) -> Thresholds {
     let mut th = Thresholds {
         scale_mv: scale,
         qrs_onset_d2: config.qrs_onset_d2_factor * scale,
@@ -411,126 +432,123 @@ pub fn delineate_beat(
         qrs_offset_dv: config.qrs_offset_dv_factor * scale,
         t_end_dv: config.t_end_dv_factor * scale,
     };
-    if noise_aware && config.noise_factor > 0.0 {
+    if s.noise_aware && config.noise_factor > 0.0 {
         let q = config.noise_quantile;
-        let raise = |base: f64, floor: f64, raised: &mut bool| {
+        let mut raised = false;
+        let mut raise = |base: f64, floor: f64| {
             let v = config.noise_factor * floor;
             if v > base {
-                *raised = true;
+                raised = true;
                 v
             } else {
                 base
             }
         };
-        let mut raised = false;
-        th.qrs_onset_d2 = raise(
-            th.qrs_onset_d2,
-            quantile(&wd2.all(ONSET_HALF), q),
-            &mut raised,
-        );
-        th.qrs_offset_d2 = raise(
-            th.qrs_offset_d2,
-            quantile(&wd2.all(OFFSET_D2_HALF), q),
-            &mut raised,
-        );
-        th.qrs_offset_dv = raise(
-            th.qrs_offset_dv,
-            quantile(&wdv.all(OFFSET_DV_HALF), q),
-            &mut raised,
-        );
-        th.t_end_dv = raise(th.t_end_dv, quantile(&wdv.all(T_END_HALF), q), &mut raised);
+        th.qrs_onset_d2 = raise(th.qrs_onset_d2, quantile(&s.wd2.all(ONSET_HALF), q));
+        th.qrs_offset_d2 = raise(th.qrs_offset_d2, quantile(&s.wd2.all(OFFSET_D2_HALF), q));
+        th.qrs_offset_dv = raise(th.qrs_offset_dv, quantile(&s.wdv.all(OFFSET_DV_HALF), q));
+        th.t_end_dv = raise(th.t_end_dv, quantile(&s.wdv.all(T_END_HALF), q));
         if raised {
             flags.push(Flag::NoiseThresholdsRaised);
         }
     }
-    let mut out = LeadDelineation::empty(Vec::new());
-    out.thresholds = Some(th);
+    th
+}
 
-    // (1) QRS onset: the first window whose mean |d2V| exceeds the threshold; the onset is the
-    // first index of that window. NoiseAware starts that forward scan at the flat segment just
-    // before the steepest slope of the beat (the QRS), so a P wave or noise earlier in the
-    // window cannot trigger it.
-    let slope3 = wdv.all(ONSET_HALF);
+/// Where the QRS-onset search found the QRS.
+struct QrsOnset {
+    onset: Option<usize>,
+    /// The steepest slope of the beat (the QRS).
+    anchor: usize,
+    /// Where the forward scan started (NoiseAware: the flat segment before the anchor).
+    scan_from: usize,
+}
+
+/// (1) QRS onset: the first window whose mean |d2V| exceeds the threshold; the onset is the
+/// first index of that window. NoiseAware starts that forward scan at the flat segment just
+/// before the steepest slope of the beat (the QRS), so a P wave or noise earlier in the
+/// window cannot trigger it.
+fn qrs_onset(s: &BeatSignal, th: &Thresholds, flags: &mut Vec<Flag>) -> QrsOnset {
+    let n = s.len();
     let anchor = (0..n)
-        .max_by(|&a, &b| slope3[a].total_cmp(&slope3[b]))
+        .max_by(|&a, &b| s.slope3[a].total_cmp(&s.slope3[b]))
         .unwrap_or(0);
-    let scan_from = if noise_aware {
+    let scan_from = if s.noise_aware {
+        // A turning point inside the QRS (small slope, large curvature) does not qualify.
         (0..anchor)
             .rev()
-            .find(|&c| {
-                // Flat as the QRS-offset criteria define it: a turning point inside the QRS
-                // (small slope, large curvature) does not qualify.
-                wd2.at(c, OFFSET_D2_HALF) < th.qrs_offset_d2
-                    && wdv.at(c, OFFSET_DV_HALF) < th.qrs_offset_dv
-            })
+            .find(|&c| s.flat_at(c, th))
             .unwrap_or(0)
             .max(ONSET_HALF)
     } else {
         ONSET_HALF
     };
-    let scan_to = if noise_aware {
+    let scan_to = if s.noise_aware {
         anchor.max(scan_from)
     } else {
         n - ONSET_HALF
     };
-    let onset = match (scan_from..scan_to).find(|&c| wd2.at(c, ONSET_HALF) > th.qrs_onset_d2) {
+    let onset = match (scan_from..scan_to).find(|&c| s.wd2.at(c, ONSET_HALF) > th.qrs_onset_d2) {
         Some(c) => Some(c - ONSET_HALF),
-        None if noise_aware && scan_from < anchor => {
+        None if s.noise_aware && scan_from < anchor => {
             flags.push(Flag::QrsOnsetFallback);
             Some(scan_from)
         }
         None => None,
     };
-    let Some(onset) = onset else {
-        flags.push(Flag::QrsOnsetNotFound);
-        out.flags = finish_flags(flags);
-        return Ok(out);
-    };
-    out.qrs_onset_ms = Some(onset as f64);
+    QrsOnset {
+        onset,
+        anchor,
+        scan_from,
+    }
+}
 
-    // (2) QRS offset: from 30 ms after the start (and after the onset), the earliest centre
-    // where mean |d2V| (+-2) and then mean |dV| (+-5) are below their thresholds.
+/// (2) QRS offset: from 30 ms after the start (and after the onset), the earliest centre
+/// where mean |d2V| (+-2) and then mean |dV| (+-5) are below their thresholds; else the
+/// flattest centre within 200 ms, flagged.
+fn qrs_offset(
+    s: &BeatSignal,
+    th: &Thresholds,
+    config: &DelineationConfig,
+    onset: usize,
+    anchor: usize,
+    flags: &mut Vec<Flag>,
+) -> Option<usize> {
     let from = config.qrs_offset_search_from_ms.max(0.0).round() as usize;
     let mut search_start = from.max(onset + from).max(OFFSET_DV_HALF);
-    if noise_aware {
+    if s.noise_aware {
         // Not before the steepest QRS slope: a notch early in the QRS is not its end.
         search_start = search_start.max(anchor);
     }
-    let search_end = n.saturating_sub(OFFSET_DV_HALF);
-    let offset = (search_start..search_end)
-        .find(|&c| {
-            wd2.at(c, OFFSET_D2_HALF) < th.qrs_offset_d2
-                && wdv.at(c, OFFSET_DV_HALF) < th.qrs_offset_dv
-        })
+    let search_end = s.len().saturating_sub(OFFSET_DV_HALF);
+    (search_start..search_end)
+        .find(|&c| s.flat_at(c, th))
         .or_else(|| {
-            // Fallback: the flattest centre within 200 ms after the search start; flagged.
             let end = (search_start + 200).min(search_end);
             let best = (search_start..end).min_by(|&a, &b| {
-                wdv.at(a, OFFSET_DV_HALF)
-                    .total_cmp(&wdv.at(b, OFFSET_DV_HALF))
+                s.wdv
+                    .at(a, OFFSET_DV_HALF)
+                    .total_cmp(&s.wdv.at(b, OFFSET_DV_HALF))
             });
             if best.is_some() {
                 flags.push(Flag::QrsOffsetFallback);
             }
             best
-        });
-    let Some(offset) = offset else {
-        flags.push(Flag::QrsOffsetNotFound);
-        out.flags = finish_flags(flags);
-        return Ok(out);
-    };
-    out.qrs_offset_ms = Some(offset as f64);
-    if let Some(mat) = max_activation_time_ms
-        && (offset as f64 - mat).abs() >= config.activation_tolerance_ms
-    {
-        flags.push(Flag::QrsOffsetFarFromActivation);
-    }
+        })
+}
 
-    // Amplitudes are read against the isoelectric level. Paper: the level at the QRS onset
-    // (the simulated beat's TQ segment; see IsoelectricLevel), or zero. NoiseAware: the line
-    // from the flat segment before the QRS (the PR segment) to the end of the beat (the TP
-    // segment), which is how a reader levels a recorded ECG.
-    let level: Vec<f64> = if noise_aware {
+/// The isoelectric level amplitudes are read against. Paper: the level at the QRS onset (the
+/// simulated beat's TQ segment; see IsoelectricLevel), or zero. NoiseAware: the line from the
+/// flat segment before the QRS (the PR segment) to the end of the beat (the TP segment),
+/// which is how a reader levels a recorded ECG.
+fn isoelectric_level(
+    s: &BeatSignal,
+    config: &DelineationConfig,
+    onset: usize,
+    scan_from: usize,
+) -> Vec<f64> {
+    let (x, n) = (&s.x, s.len());
+    if s.noise_aware {
         let a = median(&x[scan_from.saturating_sub(8)..=scan_from]);
         let b = median(&x[n - 10..]);
         let (ca, cb) = (scan_from as f64 - 4.0, n as f64 - 5.5);
@@ -541,20 +559,24 @@ pub fn delineate_beat(
             IsoelectricLevel::QrsOnset => vec![x[onset]; n],
             IsoelectricLevel::Zero => vec![0.0; n],
         }
-    };
-    let y: Vec<f64> = x.iter().zip(&level).map(|(v, l)| v - l).collect();
-
-    // ST amplitude 20 ms after the offset.
-    let st_idx = offset + config.st_after_offset_ms.max(0.0).round() as usize;
-    match y.get(st_idx) {
-        Some(v) => out.st_mv = Some(*v),
-        None => flags.push(Flag::StNotMeasurable),
     }
+}
 
-    // (3) T peak: largest |V| from 100 ms after the offset to the end of the beat. NoiseAware
-    // measures |V| from the line joining the ST point to the end of the beat instead, so a
-    // depressed or elevated ST segment (a recorded ischaemic ECG) is not taken for the T wave.
-    let height: Vec<f64> = if noise_aware && st_idx + 1 < n {
+/// (3) T peak: largest |V| from 100 ms after the offset to the end of the beat (`y` is the
+/// levelled beat). NoiseAware measures |V| from the line joining the ST point to the end of
+/// the beat instead, so a depressed or elevated ST segment (a recorded ischaemic ECG) is not
+/// taken for the T wave.
+fn t_peak(
+    s: &BeatSignal,
+    scale: f64,
+    y: &[f64],
+    offset: usize,
+    st_idx: usize,
+    config: &DelineationConfig,
+    flags: &mut Vec<Flag>,
+) -> Option<usize> {
+    let n = y.len();
+    let height: Vec<f64> = if s.noise_aware && st_idx + 1 < n {
         let y_st = y[st_idx];
         let span = (n - 1 - st_idx) as f64;
         (0..n)
@@ -581,7 +603,7 @@ pub fn delineate_beat(
             flags.push(Flag::TPeakFallback);
         }
     }
-    let peak = match peak {
+    match peak {
         Some(p) if height[p] < config.min_t_amplitude_factor * scale => {
             flags.push(Flag::TWaveAbsent);
             None
@@ -595,45 +617,120 @@ pub fn delineate_beat(
             flags.push(Flag::TWaveAbsent);
             None
         }
-    };
-    let Some(peak) = peak else {
-        out.flags = finish_flags(flags);
-        return Ok(out);
-    };
-    out.t_peak_ms = Some(peak as f64);
-    out.t_amplitude_mv = Some(y[peak]);
+    }
+}
 
-    // (4) T end. Paper: scanning back from the end of the beat, the first window whose mean
-    // |dV| exceeds the threshold. NoiseAware scans forward instead, from the steepest point
-    // of the T wave's second half, to the first window whose mean |dV| falls below the
-    // threshold, a fraction of that steepest slope: scanning back from the end
-    // would stop on the next P wave or on noise, which recorded beats always have.
-    let last = n - 1 - T_END_HALF;
-    if noise_aware {
+/// (4) T end. Paper: scanning back from the end of the beat, the first window whose mean
+/// |dV| exceeds the threshold. NoiseAware scans forward instead, from the steepest point of
+/// the T wave's second half, to the first window whose mean |dV| falls below the threshold,
+/// a fraction of that steepest slope: scanning back from the end would stop on the next P
+/// wave or on noise, which recorded beats always have.
+fn t_end(
+    s: &BeatSignal,
+    th: &Thresholds,
+    peak: usize,
+    config: &DelineationConfig,
+    flags: &mut Vec<Flag>,
+) -> Option<usize> {
+    let last = s.len() - 1 - T_END_HALF;
+    if s.noise_aware {
         let hi = (peak + 200).min(last);
-        let steep = (peak + 1..hi).max_by(|&a, &b| slope3[a].total_cmp(&slope3[b]));
-        let found = steep.and_then(|s| {
+        let steep = (peak + 1..hi).max_by(|&a, &b| s.slope3[a].total_cmp(&s.slope3[b]));
+        let found = steep.and_then(|st| {
             // Relative to the T wave's own slope only: the amplitude-relative threshold is
             // meant for noise-free beats and, raised by noise, would end the T wave early.
-            let t = config.t_end_slope_fraction * slope3[s];
-            (s..=last).find(|&c| wdv.at(c, config.noise_aware_t_end_half_width_ms) < t)
+            let t = config.t_end_slope_fraction * s.slope3[st];
+            (st..=last).find(|&c| s.wdv.at(c, config.noise_aware_t_end_half_width_ms) < t)
         });
-        match found {
-            Some(c) => out.t_end_ms = Some(c as f64),
-            None => flags.push(Flag::TEndNotFound),
+        if found.is_none() {
+            flags.push(Flag::TEndNotFound);
         }
+        found
     } else {
         match (peak + 1..=last)
             .rev()
-            .find(|&c| wdv.at(c, T_END_HALF) > th.t_end_dv)
+            .find(|&c| s.wdv.at(c, T_END_HALF) > th.t_end_dv)
         {
-            Some(c) if c == last => flags.push(Flag::TEndTruncated),
-            Some(c) => out.t_end_ms = Some(c as f64),
-            None => flags.push(Flag::TEndNotFound),
+            Some(c) if c == last => {
+                flags.push(Flag::TEndTruncated);
+                None
+            }
+            Some(c) => Some(c),
+            None => {
+                flags.push(Flag::TEndNotFound);
+                None
+            }
         }
     }
-    out.flags = finish_flags(flags);
-    Ok(out)
+}
+
+/// Delineates one beat of one lead. `beat` is at 1 kHz with index 0 at the beat start (the
+/// stimulus of a simulation); times in the result are ms from the beat start.
+/// `max_activation_time_ms` (from the beat start) enables the SM1.6 offset check.
+pub fn delineate_beat(
+    beat: &[f64],
+    config: &DelineationConfig,
+    max_activation_time_ms: Option<f64>,
+) -> Result<LeadDelineation, ClinicalError> {
+    let n = beat.len();
+    if n < MIN_BEAT_SAMPLES {
+        return Err(ClinicalError::BeatTooShort {
+            samples: n,
+            min: MIN_BEAT_SAMPLES,
+        });
+    }
+    let s = BeatSignal::new(beat, config);
+    let scale = s.x.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    if !(scale.is_finite() && scale > 0.0) {
+        return Ok(LeadDelineation::empty(vec![Flag::FlatLead]));
+    }
+    let mut flags = Vec::new();
+    let th = thresholds(&s, scale, config, &mut flags);
+    let mut out = LeadDelineation::empty(Vec::new());
+    out.thresholds = Some(th);
+    let done = |mut out: LeadDelineation, flags: Vec<Flag>| {
+        out.flags = finish_flags(flags);
+        Ok(out)
+    };
+
+    let QrsOnset {
+        onset,
+        anchor,
+        scan_from,
+    } = qrs_onset(&s, &th, &mut flags);
+    let Some(onset) = onset else {
+        flags.push(Flag::QrsOnsetNotFound);
+        return done(out, flags);
+    };
+    out.qrs_onset_ms = Some(onset as f64);
+
+    let Some(offset) = qrs_offset(&s, &th, config, onset, anchor, &mut flags) else {
+        flags.push(Flag::QrsOffsetNotFound);
+        return done(out, flags);
+    };
+    out.qrs_offset_ms = Some(offset as f64);
+    if let Some(mat) = max_activation_time_ms
+        && (offset as f64 - mat).abs() >= config.activation_tolerance_ms
+    {
+        flags.push(Flag::QrsOffsetFarFromActivation);
+    }
+
+    let level = isoelectric_level(&s, config, onset, scan_from);
+    let y: Vec<f64> = s.x.iter().zip(&level).map(|(v, l)| v - l).collect();
+    // ST amplitude 20 ms after the offset.
+    let st_idx = offset + config.st_after_offset_ms.max(0.0).round() as usize;
+    match y.get(st_idx) {
+        Some(v) => out.st_mv = Some(*v),
+        None => flags.push(Flag::StNotMeasurable),
+    }
+
+    let Some(peak) = t_peak(&s, scale, &y, offset, st_idx, config, &mut flags) else {
+        return done(out, flags);
+    };
+    out.t_peak_ms = Some(peak as f64);
+    out.t_amplitude_mv = Some(y[peak]);
+    out.t_end_ms = t_end(&s, &th, peak, config, &mut flags).map(|c| c as f64);
+    done(out, flags)
 }
 
 fn finish_flags(mut flags: Vec<Flag>) -> Vec<Flag> {
