@@ -294,196 +294,220 @@ fn status_job(st: &NodeStatus) -> Option<String> {
     Some(rest.split(':').next().unwrap_or(rest).to_string())
 }
 
-/// Runs a sweep over the workers of the context's session until every job is stored, the
-/// context is told to stop, or no worker joins in time.
-pub fn run_sweep(
-    ctx: &mut NodeContext,
-    spec: &SweepSpec,
-    worker_timeout: Duration,
-    startup_timeout: Duration,
-    events: &mut dyn FnMut(SweepEvent<'_>),
-) -> Result<SweepOutcome, SweepError> {
-    let started = Instant::now();
-    let store = ResultStore::open(spec.output_dir())?;
-    let jobs = spec.jobs();
-    let finished = store.finished()?;
-    let mut done: std::collections::BTreeSet<String> = jobs
-        .iter()
-        .filter(|j| finished.contains_key(&j.id))
-        .map(|j| j.id.clone())
-        .collect();
-    let already_done = done.len();
-    let mut pending: VecDeque<usize> = (0..jobs.len())
-        .filter(|&i| !done.contains(&jobs[i].id))
-        .collect();
-    events(SweepEvent::Started {
-        total: jobs.len(),
-        already_done,
-    });
-    let by_id: BTreeMap<&str, usize> = jobs
-        .iter()
-        .enumerate()
-        .map(|(i, j)| (j.id.as_str(), i))
-        .collect();
-    let mut status_sub = ctx.bus.subscriber::<NodeStatus>()?;
-    let mut results_sub = ctx.bus.subscriber::<SweepCommand>()?;
-    let mut commands = ctx.bus.publisher::<SweepCommand>()?;
-    let mut workers: BTreeMap<String, WorkerSeen> = BTreeMap::new();
-    // Job -> (worker, when assigned, whether the worker has since said it runs it).
-    let mut assigned: BTreeMap<String, (String, Instant, bool)> = BTreeMap::new();
-    let mut failed = BTreeMap::new();
-    let mut requeued = 0;
-    let mut duplicates = 0;
-    let mut done_now = 0;
-    let mut last_worker_seen = Instant::now();
-    let mut interrupted = false;
-    // On Zenoh a worker's liveliness token vanishes the moment its process or link dies.
-    let liveliness = ctx.bus.watch_nodes()?;
-    let mut vanished: std::collections::BTreeSet<String> = Default::default();
-    while !pending.is_empty() || !assigned.is_empty() {
-        if ctx.should_stop() {
-            interrupted = true;
-            break;
+/// The coordinator's bookkeeping of one sweep: which jobs wait, run where, are done or failed,
+/// and which workers it has seen.
+struct Coordinator<'a> {
+    jobs: &'a [Job],
+    by_id: BTreeMap<&'a str, usize>,
+    done: std::collections::BTreeSet<String>,
+    pending: VecDeque<usize>,
+    workers: BTreeMap<String, WorkerSeen>,
+    /// Job -> (worker, when assigned, whether the worker has since said it runs it).
+    assigned: BTreeMap<String, (String, Instant, bool)>,
+    failed: BTreeMap<String, String>,
+    requeued: usize,
+    duplicates: usize,
+    done_now: usize,
+    last_worker_seen: Instant,
+    /// Workers whose Zenoh liveliness token vanished (their process or link died).
+    vanished: std::collections::BTreeSet<String>,
+}
+
+impl<'a> Coordinator<'a> {
+    fn new(jobs: &'a [Job], finished: &BTreeMap<String, JobResult>) -> Self {
+        let done: std::collections::BTreeSet<String> = jobs
+            .iter()
+            .filter(|j| finished.contains_key(&j.id))
+            .map(|j| j.id.clone())
+            .collect();
+        let pending = (0..jobs.len())
+            .filter(|&i| !done.contains(&jobs[i].id))
+            .collect();
+        Self {
+            jobs,
+            by_id: jobs
+                .iter()
+                .enumerate()
+                .map(|(i, j)| (j.id.as_str(), i))
+                .collect(),
+            done,
+            pending,
+            workers: BTreeMap::new(),
+            assigned: BTreeMap::new(),
+            failed: BTreeMap::new(),
+            requeued: 0,
+            duplicates: 0,
+            done_now: 0,
+            last_worker_seen: Instant::now(),
+            vanished: Default::default(),
         }
-        while let Some(st) = status_sub.recv(Duration::from_millis(50))? {
-            if st.kind != WORKER_KIND {
-                continue;
+    }
+
+    fn busy(&self) -> bool {
+        !self.pending.is_empty() || !self.assigned.is_empty()
+    }
+
+    /// Puts `job` back at the head of the queue.
+    fn requeue(&mut self, job: &str) {
+        self.assigned.remove(job);
+        self.pending.push_front(self.by_id[job]);
+        self.requeued += 1;
+    }
+
+    /// A worker's status: it joined, runs a job, went idle, or left.
+    fn on_status(&mut self, st: &NodeStatus, events: &mut dyn FnMut(SweepEvent<'_>)) {
+        if st.kind != WORKER_KIND {
+            return;
+        }
+        if matches!(st.state.as_str(), "stopping" | "failed" | "done") {
+            self.workers.remove(&st.node);
+            return;
+        }
+        self.last_worker_seen = Instant::now();
+        if !self.workers.contains_key(&st.node) {
+            events(SweepEvent::WorkerJoined(&st.node));
+        }
+        let busy_with = status_job(st);
+        if busy_with.is_some() {
+            events(SweepEvent::JobProgress {
+                worker: &st.node,
+                fraction: st.progress.clamp(0.0, 1.0),
+            });
+        }
+        if let Some(j) = &busy_with
+            && let Some(a) = self.assigned.get_mut(j)
+            && a.0 == st.node
+        {
+            a.2 = true;
+        }
+        // A worker that says it is idle well after it was given a job, and never said it ran
+        // it, never got it. (Idle after running it means its result is on the way: status and
+        // results are different topics, so either may arrive first.)
+        if busy_with.is_none() {
+            let lost: Vec<String> = self
+                .assigned
+                .iter()
+                .filter(|(_, (w, at, ran))| {
+                    w == &st.node && !ran && at.elapsed() > Duration::from_secs(5)
+                })
+                .map(|(j, _)| j.clone())
+                .collect();
+            for j in lost {
+                self.requeue(&j);
             }
-            let gone = matches!(st.state.as_str(), "stopping" | "failed" | "done");
-            if gone {
-                workers.remove(&st.node);
-                continue;
+        }
+        self.workers.insert(
+            st.node.clone(),
+            WorkerSeen {
+                last_seen: Instant::now(),
+                busy_with,
+            },
+        );
+    }
+
+    /// A worker's report of a job: stored once when it holds a result, else the job failed.
+    fn on_result(
+        &mut self,
+        cmd: &SweepCommand,
+        store: &ResultStore,
+        events: &mut dyn FnMut(SweepEvent<'_>),
+    ) -> Result<(), SweepError> {
+        let report: JobReport = match serde_json::from_str(&cmd.spec_json) {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!(
+                    "a result from {} that does not parse: {e}",
+                    cmd.header.source_node
+                );
+                return Ok(());
             }
-            last_worker_seen = Instant::now();
-            if !workers.contains_key(&st.node) {
-                events(SweepEvent::WorkerJoined(&st.node));
-            }
-            let busy_with = status_job(&st);
-            if busy_with.is_some() {
-                events(SweepEvent::JobProgress {
-                    worker: &st.node,
-                    fraction: st.progress.clamp(0.0, 1.0),
+        };
+        let Some(&index) = self.by_id.get(report.job_id.as_str()) else {
+            tracing::warn!("a result for job {:?}, not of this sweep", report.job_id);
+            return Ok(());
+        };
+        self.assigned.remove(&report.job_id);
+        match (report.result, report.error) {
+            (Some(result), _) => {
+                self.pending.retain(|&i| i != index);
+                let new = !self.done.contains(&report.job_id) && store.save(&result)?;
+                if new {
+                    self.done.insert(report.job_id.clone());
+                    self.done_now += 1;
+                } else {
+                    self.duplicates += 1;
+                }
+                self.failed.remove(&report.job_id);
+                events(SweepEvent::JobDone {
+                    result: &result,
+                    new,
                 });
             }
-            if let Some(j) = &busy_with
-                && let Some(a) = assigned.get_mut(j)
-                && a.0 == st.node
-            {
-                a.2 = true;
-            }
-            // A worker that says it is idle well after it was given a job, and never said it
-            // ran it, never got it. (Idle after running it means its result is on the way:
-            // status and results are different topics, so either may arrive first.)
-            if busy_with.is_none() {
-                let lost: Vec<String> = assigned
-                    .iter()
-                    .filter(|(_, (w, at, ran))| {
-                        w == &st.node && !ran && at.elapsed() > Duration::from_secs(5)
-                    })
-                    .map(|(j, _)| j.clone())
-                    .collect();
-                for j in lost {
-                    assigned.remove(&j);
-                    pending.push_front(by_id[j.as_str()]);
-                    requeued += 1;
-                }
-            }
-            workers.insert(
-                st.node.clone(),
-                WorkerSeen {
-                    last_seen: Instant::now(),
-                    busy_with,
-                },
-            );
-        }
-        while let Some(cmd) = results_sub.recv(Duration::ZERO)? {
-            if cmd.sweep_id != spec.name || cmd.action != "result" {
-                continue;
-            }
-            let report: JobReport = match serde_json::from_str(&cmd.spec_json) {
-                Ok(r) => r,
-                Err(e) => {
-                    tracing::warn!(
-                        "a result from {} that does not parse: {e}",
-                        cmd.header.source_node
-                    );
-                    continue;
-                }
-            };
-            let Some(&index) = by_id.get(report.job_id.as_str()) else {
-                tracing::warn!("a result for job {:?}, not of this sweep", report.job_id);
-                continue;
-            };
-            assigned.remove(&report.job_id);
-            match (report.result, report.error) {
-                (Some(result), _) => {
-                    pending.retain(|&i| i != index);
-                    let new = !done.contains(&report.job_id) && store.save(&result)?;
-                    if new {
-                        done.insert(report.job_id.clone());
-                        done_now += 1;
-                    } else {
-                        duplicates += 1;
-                    }
-                    failed.remove(&report.job_id);
-                    events(SweepEvent::JobDone {
-                        result: &result,
-                        new,
+            (None, error) => {
+                let error = error.unwrap_or_else(|| "no result".into());
+                if !self.done.contains(&report.job_id) {
+                    self.pending.retain(|&i| i != index);
+                    events(SweepEvent::JobFailed {
+                        job: &report.job_id,
+                        worker: &report.worker,
+                        error: &error,
                     });
-                }
-                (None, error) => {
-                    let error = error.unwrap_or_else(|| "no result".into());
-                    if !done.contains(&report.job_id) {
-                        pending.retain(|&i| i != index);
-                        events(SweepEvent::JobFailed {
-                            job: &report.job_id,
-                            worker: &report.worker,
-                            error: &error,
-                        });
-                        failed.insert(report.job_id.clone(), error);
-                    }
+                    self.failed.insert(report.job_id.clone(), error);
                 }
             }
         }
-        while let Some((node, alive)) = liveliness.as_ref().and_then(|w| w.try_next()) {
-            if alive {
-                vanished.remove(&node);
-            } else {
-                vanished.insert(node);
-            }
-        }
-        let silent: Vec<String> = workers
+        Ok(())
+    }
+
+    /// Workers silent for `timeout` (or whose liveliness vanished) are gone; their jobs go
+    /// back to the queue.
+    fn drop_silent_workers(&mut self, timeout: Duration, events: &mut dyn FnMut(SweepEvent<'_>)) {
+        let silent: Vec<String> = self
+            .workers
             .iter()
-            .filter(|(n, w)| w.last_seen.elapsed() > worker_timeout || vanished.contains(*n))
+            .filter(|(n, w)| w.last_seen.elapsed() > timeout || self.vanished.contains(*n))
             .map(|(n, _)| n.clone())
             .collect();
         for w in silent {
-            workers.remove(&w);
-            let lost: Vec<String> = assigned
+            self.workers.remove(&w);
+            let lost: Vec<String> = self
+                .assigned
                 .iter()
                 .filter(|(_, (aw, _, _))| aw == &w)
                 .map(|(j, _)| j.clone())
                 .collect();
             for j in &lost {
-                assigned.remove(j);
-                pending.push_front(by_id[j.as_str()]);
-                requeued += 1;
+                self.requeue(j);
             }
             events(SweepEvent::WorkerLost {
                 worker: &w,
                 requeued: lost,
             });
         }
-        let idle: Vec<String> = workers
+    }
+
+    /// Hands the next queued jobs to the idle workers.
+    fn assign_idle(
+        &mut self,
+        sweep_id: &str,
+        commands: &mut Publisher<SweepCommand>,
+        events: &mut dyn FnMut(SweepEvent<'_>),
+    ) -> Result<(), SweepError> {
+        let idle: Vec<String> = self
+            .workers
             .iter()
-            .filter(|(n, w)| w.busy_with.is_none() && !assigned.values().any(|(aw, _, _)| aw == *n))
+            .filter(|(n, w)| {
+                w.busy_with.is_none() && !self.assigned.values().any(|(aw, _, _)| aw == *n)
+            })
             .map(|(n, _)| n.clone())
             .collect();
         for w in idle {
-            let Some(i) = pending.pop_front() else { break };
-            let job = &jobs[i];
+            let Some(i) = self.pending.pop_front() else {
+                break;
+            };
+            let job = &self.jobs[i];
             let mut cmd = SweepCommand {
-                sweep_id: spec.name.clone(),
+                sweep_id: sweep_id.to_string(),
                 action: "job".into(),
                 spec_json: serde_json::to_string(&Assignment {
                     worker: w.clone(),
@@ -496,40 +520,93 @@ pub fn run_sweep(
                 ..SweepCommand::default()
             };
             commands.publish(&mut cmd)?;
-            assigned.insert(job.id.clone(), (w.clone(), Instant::now(), false));
+            self.assigned
+                .insert(job.id.clone(), (w.clone(), Instant::now(), false));
             events(SweepEvent::JobStarted {
                 job: &job.id,
                 worker: &w,
             });
         }
-        if workers.is_empty() && !pending.is_empty() && last_worker_seen.elapsed() > startup_timeout
+        Ok(())
+    }
+
+    fn progress(&self) -> NodeProgress {
+        let total = self.jobs.len().max(1) as f64;
+        NodeProgress {
+            progress: (self.done.len() + self.failed.len()) as f64 / total,
+            message: format!(
+                "{} of {} jobs done, {} running, {} workers",
+                self.done.len(),
+                self.jobs.len(),
+                self.assigned.len(),
+                self.workers.len()
+            ),
+            ..NodeProgress::default()
+        }
+    }
+}
+
+/// Runs a sweep over the workers of the context's session until every job is stored, the
+/// context is told to stop, or no worker joins in time.
+pub fn run_sweep(
+    ctx: &mut NodeContext,
+    spec: &SweepSpec,
+    worker_timeout: Duration,
+    startup_timeout: Duration,
+    events: &mut dyn FnMut(SweepEvent<'_>),
+) -> Result<SweepOutcome, SweepError> {
+    let started = Instant::now();
+    let store = ResultStore::open(spec.output_dir())?;
+    let jobs = spec.jobs();
+    let mut c = Coordinator::new(&jobs, &store.finished()?);
+    let already_done = c.done.len();
+    events(SweepEvent::Started {
+        total: jobs.len(),
+        already_done,
+    });
+    let mut status_sub = ctx.bus.subscriber::<NodeStatus>()?;
+    let mut results_sub = ctx.bus.subscriber::<SweepCommand>()?;
+    let mut commands = ctx.bus.publisher::<SweepCommand>()?;
+    let mut interrupted = false;
+    // On Zenoh a worker's liveliness token vanishes the moment its process or link dies.
+    let liveliness = ctx.bus.watch_nodes()?;
+    while c.busy() {
+        if ctx.should_stop() {
+            interrupted = true;
+            break;
+        }
+        while let Some(st) = status_sub.recv(Duration::from_millis(50))? {
+            c.on_status(&st, events);
+        }
+        while let Some(cmd) = results_sub.recv(Duration::ZERO)? {
+            if cmd.sweep_id == spec.name && cmd.action == "result" {
+                c.on_result(&cmd, &store, events)?;
+            }
+        }
+        while let Some((node, alive)) = liveliness.as_ref().and_then(|w| w.try_next()) {
+            if alive {
+                c.vanished.remove(&node);
+            } else {
+                c.vanished.insert(node);
+            }
+        }
+        c.drop_silent_workers(worker_timeout, events);
+        c.assign_idle(&spec.name, &mut commands, events)?;
+        if c.workers.is_empty()
+            && !c.pending.is_empty()
+            && c.last_worker_seen.elapsed() > startup_timeout
         {
             return Err(SweepError::NoWorkers {
                 session: ctx.bus.session().to_string(),
                 waited_s: startup_timeout.as_secs_f64(),
             });
         }
-        let total = jobs.len().max(1) as f64;
-        let finished_now = done.len() + failed.len();
-        ctx.tick(
-            || NodeProgress {
-                progress: finished_now as f64 / total,
-                message: format!(
-                    "{} of {} jobs done, {} running, {} workers",
-                    done.len(),
-                    jobs.len(),
-                    assigned.len(),
-                    workers.len()
-                ),
-                ..NodeProgress::default()
-            },
-            Duration::from_secs(1),
-        )?;
+        ctx.tick(|| c.progress(), Duration::from_secs(1))?;
     }
     let tables = Some(store.write_tables()?);
     let stored: Vec<JobResult> = {
         let mut all: Vec<JobResult> = store.finished()?.into_values().collect();
-        all.retain(|r| by_id.contains_key(r.job_id.as_str()));
+        all.retain(|r| c.by_id.contains_key(r.job_id.as_str()));
         all.sort_by_key(|r| r.index);
         all
     };
@@ -537,10 +614,10 @@ pub fn run_sweep(
         name: spec.name.clone(),
         jobs: jobs.len(),
         already_done,
-        done_now,
-        duplicates_dropped: duplicates,
-        requeued,
-        failed,
+        done_now: c.done_now,
+        duplicates_dropped: c.duplicates,
+        requeued: c.requeued,
+        failed: c.failed,
         interrupted,
         wall_s: started.elapsed().as_secs_f64(),
         tables,
