@@ -267,6 +267,185 @@ fn check_activation(
     Ok(())
 }
 
+/// What the time loop of a job produced.
+struct Simulated {
+    traces: RunTraces,
+    messages: JobMessages,
+    sample_rate_hz: f64,
+    wall_s: f64,
+}
+
+/// The job's time loop: every frame advanced, watched, and turned into ECG samples.
+fn simulate(
+    job: &Job,
+    run: &mut SolverRun,
+    stream: &mut EcgStream,
+    ecg_source: &mut InlineEcg,
+    cancel: &AtomicBool,
+    progress: &ProgressFn<'_>,
+    watch: &mut dyn JobWatch,
+) -> Result<Simulated, SweepError> {
+    let frames = run.frames();
+    let mut vm = vec![0.0_f32; run.sim.len()];
+    let mut traces = RunTraces::default();
+    let mut messages = JobMessages::default();
+    let mut sample_rate_hz = 0.0;
+    let started = Instant::now();
+    for k in 0..=frames {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(SweepError::Cancelled);
+        }
+        let t = k as f64 * run.interval_ms;
+        run.sim.advance_to(t).map_err(failed(job))?;
+        let watched = watch.wants_frame(k == frames);
+        if watched {
+            run.sim.write_vm_mv(&mut vm).map_err(failed(job))?;
+            watch.frame(t, run.beat_at(t), k == frames, &vm);
+        }
+        let block = ecg_source
+            .sample(
+                run.sim.as_mut(),
+                stream,
+                t,
+                k == frames,
+                watched.then_some(vm.as_slice()),
+            )
+            .map_err(failed(job))?;
+        if let Some(block) = block {
+            sample_rate_hz = block.sample_rate_hz;
+            traces.add(&block).map_err(failed(job))?;
+            messages.ecg.push(block);
+        }
+        if k % 20 == 0 {
+            progress(
+                t / run.total_ms,
+                &format!("simulating {t:.0} of {:.0} ms", run.total_ms),
+            );
+        }
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    if let Some(c) = run.sim.step_counts() {
+        tracing::info!(
+            "multi-rate cell steps: {} fine, {} coarse ({} steps each), {} still ({} each) block updates: {:.1}% of the fixed step's",
+            c.fine,
+            c.coarse,
+            c.coarse_steps,
+            c.still,
+            2 * c.coarse_steps,
+            100.0 * c.work_fraction(run.sim.steps())
+        );
+    }
+    Ok(Simulated {
+        traces,
+        messages,
+        sample_rate_hz,
+        wall_s,
+    })
+}
+
+/// The last beat's activation and repolarisation times.
+fn activation_map(job: &Job, run: &mut SolverRun) -> Result<ActivationMap, SweepError> {
+    Ok(ActivationMap {
+        header: Header {
+            sim_time_ms: run.total_ms,
+            ..Header::default()
+        },
+        beat: run.beat_at(run.total_ms),
+        activation_ms: run.sim.activation_times_ms().map_err(failed(job))?.to_vec(),
+        repolarisation_ms: run
+            .sim
+            .repolarisation_times_ms()
+            .map_err(failed(job))?
+            .to_vec(),
+    })
+}
+
+/// The patient the cut-points are for: `[diagnosis] sex` and `age_years`, else the anatomy's.
+fn patient(
+    job: &Job,
+    diagnosis: &cardiotwin_runtime::ParamStore,
+    anatomy: &Anatomy,
+) -> Result<(String, Sex, f64), SweepError> {
+    let sex_text = match diagnosis.string("sex") {
+        s if s.is_empty() => anatomy.sex.clone(),
+        s => s,
+    };
+    let sex: Sex = sex_text.parse().map_err(|_| SweepError::Job {
+        job: job.id.clone(),
+        message: format!(
+            "sex {sex_text:?}: expected F or M (set [diagnosis] sex when the anatomy has none)"
+        ),
+    })?;
+    let age = match diagnosis.f64("age_years") {
+        a if a >= 0.0 => a,
+        _ => anatomy.age_years,
+    };
+    Ok((sex_text, sex, age))
+}
+
+/// One result per electrode set, with the precordial leads' geometry to the zone.
+fn set_results(
+    diagnoses: &[Diagnosis],
+    sets: &ElectrodeSets,
+    geometry: Option<&HeartGeometry>,
+) -> Vec<SetResult> {
+    let names: std::collections::BTreeMap<u32, &str> =
+        sets.sets.iter().map(|s| (s.id, s.name.as_str())).collect();
+    let mut out: Vec<SetResult> = diagnoses
+        .iter()
+        .map(|d| set_result(d, names.get(&d.electrode_set_id).copied().unwrap_or("")))
+        .collect();
+    if let Some(h) = geometry {
+        for s in &mut out {
+            for (lead, g) in h.precordial(sets, s.set_id) {
+                if let Some(l) = s.leads.iter_mut().find(|l| l.lead == lead) {
+                    l.centre_relative_distance = Some(g.centre_relative_distance);
+                    l.zone_distance_mm = g.zone.map(|z| z.distance_mm);
+                    l.zone_relative_distance = g.zone.map(|z| z.relative_distance);
+                    l.zone_angle_deg = g.zone.map(|z| z.angle_deg);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The baseline placement's twelve leads, from the delineated beat's start (the diagnosis
+/// counts its times from there), or the whole run when the delineator found the last beat
+/// itself (times from the first sample).
+fn baseline_trace(
+    sets: &ElectrodeSets,
+    traces: &RunTraces,
+    beat_start_ms: f64,
+    sample_rate_hz: f64,
+) -> Option<EcgTrace> {
+    let t0 = traces.t0_ms.unwrap_or(0.0);
+    let (trace_t0, skip) = if beat_start_ms >= 0.0 {
+        let skip = ((beat_start_ms - t0) * sample_rate_hz / 1000.0)
+            .round()
+            .max(0.0) as usize;
+        (beat_start_ms, skip)
+    } else {
+        (t0, 0)
+    };
+    sets.sets
+        .first()
+        .and_then(|s| traces.sets.get(&s.id))
+        .map(|set| EcgTrace {
+            t0_ms: trace_t0,
+            sample_rate_hz,
+            leads_mv: set
+                .iter()
+                .map(|(lead, v)| {
+                    (
+                        lead.clone(),
+                        v.iter().skip(skip).map(|&x| x as f32).collect(),
+                    )
+                })
+                .collect(),
+        })
+}
+
 /// Runs a job; `cancel` stops it between frames (then the error is [`SweepError::Cancelled`]).
 pub fn run_job(
     job: &Job,
@@ -296,141 +475,32 @@ pub fn run_job(
     let mut stream = EcgStream::new(&run.mesh, &sets, &ecg_params).map_err(failed(job))?;
     let mut ecg_source = InlineEcg::new(run.sim.as_mut(), &stream).map_err(failed(job))?;
     let cells = run.sim.len();
-    let frames = run.frames();
-    let steps_per_frame = run.steps_per_frame();
-    let mut vm = vec![0.0_f32; cells];
-    let mut traces = RunTraces::default();
-    let mut messages = JobMessages::default();
-    let mut sample_rate_hz = 0.0;
-    let sim_started = Instant::now();
-    for k in 0..=frames {
-        if cancel.load(Ordering::Relaxed) {
-            return Err(SweepError::Cancelled);
-        }
-        let t = k as f64 * run.interval_ms;
-        run.sim.advance_to(t).map_err(failed(job))?;
-        let watched = watch.wants_frame(k == frames);
-        if watched {
-            run.sim.write_vm_mv(&mut vm).map_err(failed(job))?;
-            watch.frame(t, run.beat_at(t), k == frames, &vm);
-        }
-        let block = ecg_source
-            .sample(
-                run.sim.as_mut(),
-                &mut stream,
-                t,
-                k == frames,
-                watched.then_some(vm.as_slice()),
-            )
-            .map_err(failed(job))?;
-        if let Some(block) = block {
-            sample_rate_hz = block.sample_rate_hz;
-            traces.add(&block).map_err(failed(job))?;
-            messages.ecg.push(block);
-        }
-        if k % 20 == 0 {
-            progress(
-                t / run.total_ms,
-                &format!("simulating {t:.0} of {:.0} ms", run.total_ms),
-            );
-        }
-    }
-    let sim_wall = sim_started.elapsed().as_secs_f64();
-    if let Some(c) = run.sim.step_counts() {
-        tracing::info!(
-            "multi-rate cell steps: {} fine, {} coarse ({} steps each), {} still ({} each) block updates: {:.1}% of the fixed step's",
-            c.fine,
-            c.coarse,
-            c.coarse_steps,
-            c.still,
-            2 * c.coarse_steps,
-            100.0 * c.work_fraction(run.sim.steps())
-        );
-    }
+    let work = run.frames() as f64 * run.steps_per_frame() * cells as f64;
+    let Simulated {
+        traces,
+        mut messages,
+        sample_rate_hz,
+        wall_s: sim_wall,
+    } = simulate(
+        job,
+        &mut run,
+        &mut stream,
+        &mut ecg_source,
+        cancel,
+        progress,
+        watch,
+    )?;
     check_activation(job, &heart, &mut run)?;
-    let activation = ActivationMap {
-        header: Header {
-            sim_time_ms: run.total_ms,
-            ..Header::default()
-        },
-        beat: run.beat_at(run.total_ms),
-        activation_ms: run.sim.activation_times_ms().map_err(failed(job))?.to_vec(),
-        repolarisation_ms: run
-            .sim
-            .repolarisation_times_ms()
-            .map_err(failed(job))?
-            .to_vec(),
-    };
+    let activation = activation_map(job, &mut run)?;
     watch.activation(&activation);
     let max_activation = cardiotwin_node_diagnosis::max_activation_ms(&activation);
     let diagnosis = job.store("diagnosis")?;
-    let sex_text = match diagnosis.string("sex") {
-        s if s.is_empty() => anatomy.sex.clone(),
-        s => s,
-    };
-    let sex: Sex = sex_text.parse().map_err(|_| SweepError::Job {
-        job: job.id.clone(),
-        message: format!(
-            "sex {sex_text:?}: expected F or M (set [diagnosis] sex when the anatomy has none)"
-        ),
-    })?;
-    let age = match diagnosis.f64("age_years") {
-        a if a >= 0.0 => a,
-        _ => anatomy.age_years,
-    };
+    let (sex_text, sex, age) = patient(job, &diagnosis, &anatomy)?;
     progress(1.0, "delineating");
     messages.diagnoses = traces
         .diagnose(sex, age, diagnosis.f64("beat_start_ms"), max_activation)
         .map_err(failed(job))?;
-    let names: std::collections::BTreeMap<u32, &str> =
-        sets.sets.iter().map(|s| (s.id, s.name.as_str())).collect();
     let geometry = HeartGeometry::of(&run.mesh, anatomy.myocardial_volume_ml);
-    let mut set_results: Vec<SetResult> = messages
-        .diagnoses
-        .iter()
-        .map(|d| set_result(d, names.get(&d.electrode_set_id).copied().unwrap_or("")))
-        .collect();
-    if let Some(h) = &geometry {
-        for s in &mut set_results {
-            for (lead, g) in h.precordial(&sets, s.set_id) {
-                if let Some(l) = s.leads.iter_mut().find(|l| l.lead == lead) {
-                    l.centre_relative_distance = Some(g.centre_relative_distance);
-                    l.zone_distance_mm = g.zone.map(|z| z.distance_mm);
-                    l.zone_relative_distance = g.zone.map(|z| z.relative_distance);
-                    l.zone_angle_deg = g.zone.map(|z| z.angle_deg);
-                }
-            }
-        }
-    }
-    // From the delineated beat's start (the diagnosis counts its times from there), or the
-    // whole run when the delineator found the last beat itself (times from the first sample).
-    let t0 = traces.t0_ms.unwrap_or(0.0);
-    let beat_start_ms = diagnosis.f64("beat_start_ms");
-    let (trace_t0, skip) = if beat_start_ms >= 0.0 {
-        let skip = ((beat_start_ms - t0) * sample_rate_hz / 1000.0)
-            .round()
-            .max(0.0) as usize;
-        (beat_start_ms, skip)
-    } else {
-        (t0, 0)
-    };
-    let baseline_ecg = sets
-        .sets
-        .first()
-        .and_then(|s| traces.sets.get(&s.id))
-        .map(|set| EcgTrace {
-            t0_ms: trace_t0,
-            sample_rate_hz,
-            leads_mv: set
-                .iter()
-                .map(|(lead, v)| {
-                    (
-                        lead.clone(),
-                        v.iter().skip(skip).map(|&x| x as f32).collect(),
-                    )
-                })
-                .collect(),
-        });
     let result = JobResult {
         job_id: job.id.clone(),
         index: job.index,
@@ -462,10 +532,15 @@ pub fn run_job(
         worker: worker.to_string(),
         host: cardiotwin_runtime::hostname(),
         wall_s: started.elapsed().as_secs_f64(),
-        cell_steps_per_s: frames as f64 * steps_per_frame * cells as f64 / sim_wall.max(1e-9),
-        sets: set_results,
+        cell_steps_per_s: work / sim_wall.max(1e-9),
+        sets: set_results(&messages.diagnoses, &sets, geometry.as_ref()),
+        baseline_ecg: baseline_trace(
+            &sets,
+            &traces,
+            diagnosis.f64("beat_start_ms"),
+            sample_rate_hz,
+        ),
         geometry,
-        baseline_ecg,
         excluded_sets: stream
             .excluded()
             .iter()
