@@ -161,6 +161,355 @@ fn split(x: f64) -> (f32, f32) {
     (hi, (x - f64::from(hi)) as f32)
 }
 
+/// How the field store sits on the device: rows of `n` values, as many rows per storage
+/// binding as a binding allows, and the workgroup grid of one dispatch.
+struct StoreLayout {
+    rows_per_buffer: u32,
+    n_buffers: u32,
+    row_bytes: u64,
+    dispatch: (u32, u32),
+}
+
+fn store_layout(
+    gpu: &GpuDevice,
+    n: u32,
+    model: &DeviceModel,
+    options: &GpuOptions,
+) -> Result<StoreLayout, SolverError> {
+    let limits = &gpu.limits;
+    let row_bytes = u64::from(n) * 4;
+    let max_binding = binding_limit(limits, options);
+    let rows_per_buffer = u32::try_from((max_binding / row_bytes).min(u64::from(model.total_rows)))
+        .unwrap_or(model.total_rows);
+    if rows_per_buffer == 0 {
+        return Err(SolverError::Device(format!(
+            "{}: one state row of {n} cells ({row_bytes} bytes) exceeds the storage binding limit of {max_binding} bytes",
+            gpu.info.name
+        )));
+    }
+    let n_buffers = model.total_rows.div_ceil(rows_per_buffer);
+    // The ODE kernel binds the store plus three buffers.
+    let max_storage = limits.max_storage_buffers_per_shader_stage;
+    if n_buffers + 3 > max_storage {
+        return Err(SolverError::Device(format!(
+            "{}: the state of {n} cells needs {n_buffers} storage bindings of at most {max_binding} bytes, plus 3; the device allows {max_storage} per shader stage",
+            gpu.info.name
+        )));
+    }
+    let groups_total = n.div_ceil(WORKGROUP);
+    let max_groups = limits
+        .max_compute_workgroups_per_dimension
+        .min(options.max_workgroups_per_dimension.unwrap_or(u32::MAX))
+        .max(1);
+    let gx = groups_total.min(max_groups);
+    let gy = groups_total.div_ceil(gx);
+    if gy > max_groups {
+        return Err(SolverError::Device(format!(
+            "{}: {n} cells need {gy} rows of {gx} workgroups, over the device's limit",
+            gpu.info.name
+        )));
+    }
+    Ok(StoreLayout {
+        rows_per_buffer,
+        n_buffers,
+        row_bytes,
+        dispatch: (gx, gy),
+    })
+}
+
+/// The solver's WGSL: a header with this mesh's sizes and the store's accessors, the kernels,
+/// the cell model.
+fn shader_source(n: u32, store: &StoreLayout, model: &DeviceModel) -> String {
+    let StoreLayout {
+        rows_per_buffer,
+        n_buffers,
+        dispatch: (gx, _),
+        ..
+    } = *store;
+    let ecg_groups = n.div_ceil(ECG_CELLS_PER_GROUP);
+    let (t_rows, t_cols, t_vmin, t_per_mv, t_values) = &model.table;
+    let param_base = t_values.len();
+
+    let mut header = format!(
+        "const NCELLS: u32 = {n}u;\nconst RPB: u32 = {rows_per_buffer}u;\n\
+         const WORKGROUP: u32 = {WORKGROUP}u;\nconst ECG_THREADS: u32 = {ECG_THREADS}u;\n\
+         const ECG_CELLS_PER_THREAD: u32 = {ECG_CELLS_PER_THREAD}u;\n\
+         const ROW_STRIDE: u32 = {}u;\nconst ECG_GROUPS: u32 = {ecg_groups}u;\n\
+         const TABLE_ROWS: u32 = {t_rows}u;\nconst TABLE_COLS: u32 = {t_cols}u;\n\
+         const TABLE_VMIN_MV: f32 = {t_vmin:?};\nconst TABLE_ROWS_PER_MV: f32 = {t_per_mv:?};\n\
+         const PARAM_BASE: u32 = {param_base}u;\nconst NPARAMS: u32 = {}u;\n",
+        gx * WORKGROUP,
+        model.nparams
+    );
+    for b in 0..n_buffers {
+        header += &format!("@group(0) @binding({b}) var<storage, read_write> f{b}: array<f32>;\n");
+    }
+    let arms = |body: &dyn Fn(u32) -> String| -> String {
+        let mut s = String::new();
+        for b in 0..n_buffers - 1 {
+            s += &format!("case {b}u: {{ {} }}\n", body(b));
+        }
+        s += &format!("default: {{ {} }}\n", body(n_buffers - 1));
+        s
+    };
+    header += &format!(
+        "fn ld(r: u32, c: u32) -> f32 {{\n let i = (r % RPB) * NCELLS + c;\n switch r / RPB {{\n{}}}\n}}\n",
+        arms(&|b| format!("return f{b}[i];"))
+    );
+    header += &format!(
+        "fn st(r: u32, c: u32, x: f32) {{\n let i = (r % RPB) * NCELLS + c;\n switch r / RPB {{\n{}}}\n}}\n",
+        arms(&|b| format!("f{b}[i] = x;"))
+    );
+    header += &model.row_constants();
+    format!(
+        "{header}\n{}\n{}",
+        include_str!("shaders/kernels.wgsl"),
+        model.source
+    )
+}
+
+/// The bind group layouts the kernels share: group 0 the store, group 1 the step; and the
+/// ODE and update kernels' own (the SpMV's and ECG's live in [`Pipelines`]).
+struct Layouts {
+    fields: wgpu::BindGroupLayout,
+    step: wgpu::BindGroupLayout,
+    ode: wgpu::BindGroupLayout,
+    update: wgpu::BindGroupLayout,
+}
+
+fn build_pipelines(
+    gpu: &GpuDevice,
+    module: &wgpu::ShaderModule,
+    n_buffers: u32,
+) -> Result<(Layouts, Pipelines), SolverError> {
+    let device = &gpu.device;
+    let fields_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("fields"),
+        entries: &(0..n_buffers)
+            .map(|b| storage_entry(b, false))
+            .collect::<Vec<_>>(),
+    });
+    let step_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("step"),
+        entries: &[wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        }],
+    });
+    let own = |label, entries: &[wgpu::BindGroupLayoutEntry]| {
+        device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some(label),
+            entries,
+        })
+    };
+    let ode_layout = own(
+        "ode",
+        &[
+            storage_entry(0, true),
+            storage_entry(1, true),
+            storage_entry(7, true),
+        ],
+    );
+    let spmv_layout = own("spmv", &[storage_entry(2, true), storage_entry(3, true)]);
+    let update_layout = own("update", &[storage_entry(4, false)]);
+    let ecg_layout = own("ecg", &[storage_entry(5, true), storage_entry(6, false)]);
+    let pipeline = |entry: &str, own: &wgpu::BindGroupLayout, track: bool| {
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(entry),
+            bind_group_layouts: &[Some(&fields_layout), Some(&step_layout), Some(own)],
+            immediate_size: 0,
+        });
+        let constants: &[(&str, f64)] = if entry == "update_main" {
+            if track {
+                &[("TRACK", 1.0)]
+            } else {
+                &[("TRACK", 0.0)]
+            }
+        } else {
+            &[]
+        };
+        device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: Some(&layout),
+            module,
+            entry_point: Some(entry),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
+            cache: None,
+        })
+    };
+    let pipes = gpu.scoped("building the solver's pipelines", || Pipelines {
+        ode: pipeline("ode_main", &ode_layout, false),
+        spmv: pipeline("spmv_main", &spmv_layout, false),
+        update: pipeline("update_main", &update_layout, false),
+        update_track: pipeline("update_main", &update_layout, true),
+        ecg: pipeline("ecg_main", &ecg_layout, false),
+        ecg_layout: ecg_layout.clone(),
+        spmv_layout: spmv_layout.clone(),
+    })?;
+
+    Ok((
+        Layouts {
+            fields: fields_layout,
+            step: step_layout,
+            ode: ode_layout,
+            update: update_layout,
+        },
+        pipes,
+    ))
+}
+
+/// The device buffers and bind groups of the store, the steps, the constants and the flags.
+struct Buffers {
+    fields: Vec<wgpu::Buffer>,
+    fields_bind: wgpu::BindGroup,
+    step_buf: wgpu::Buffer,
+    step_binds: Vec<wgpu::BindGroup>,
+    amps_buf: wgpu::Buffer,
+    ode_bind: wgpu::BindGroup,
+    update_bind: wgpu::BindGroup,
+    bad_buf: wgpu::Buffer,
+}
+
+fn allocate_buffers(
+    gpu: &GpuDevice,
+    layouts: &Layouts,
+    store: &StoreLayout,
+    model: &DeviceModel,
+    options: &GpuOptions,
+    n_groups: usize,
+    cell_info: &[u32],
+) -> Result<Buffers, SolverError> {
+    let device = &gpu.device;
+    let StoreLayout {
+        rows_per_buffer,
+        n_buffers,
+        row_bytes,
+        ..
+    } = *store;
+    let t_values = &model.table.4;
+    gpu.scoped("allocating the solver's buffers", || {
+        let usage = wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_SRC
+            | wgpu::BufferUsages::COPY_DST;
+        let fields: Vec<wgpu::Buffer> = (0..n_buffers)
+            .map(|b| {
+                let rows = rows_per_buffer.min(model.total_rows - b * rows_per_buffer);
+                device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("fields"),
+                    size: u64::from(rows) * row_bytes,
+                    usage,
+                    mapped_at_creation: false,
+                })
+            })
+            .collect();
+        let fields_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("fields"),
+            layout: &layouts.fields,
+            entries: &fields
+                .iter()
+                .enumerate()
+                .map(|(b, buf)| wgpu::BindGroupEntry {
+                    binding: b as u32,
+                    resource: buf.as_entire_binding(),
+                })
+                .collect::<Vec<_>>(),
+        });
+        let slots = u64::from(options.steps_per_submit);
+        let step_buf = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("steps"),
+            size: slots * STEP_STRIDE,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let step_binds = (0..slots)
+            .map(|k| {
+                device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("step"),
+                    layout: &layouts.step,
+                    entries: &[wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                            buffer: &step_buf,
+                            offset: k * STEP_STRIDE,
+                            size: wgpu::BufferSize::new(STEP_BYTES),
+                        }),
+                    }],
+                })
+            })
+            .collect();
+        let mut cst: Vec<f32> = t_values.clone();
+        cst.extend_from_slice(&model.params);
+        let cst_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("tables and parameters"),
+            contents: bytemuck::cast_slice(&cst),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let amps_buf = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("stimulus amplitudes"),
+            size: slots * n_groups as u64 * 4,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let info_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("cell info"),
+            contents: bytemuck::cast_slice(cell_info),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let ode_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("ode"),
+            layout: &layouts.ode,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: cst_buf.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: amps_buf.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 7,
+                    resource: info_buf.as_entire_binding(),
+                },
+            ],
+        });
+        let bad_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("non-finite cell"),
+            contents: bytemuck::bytes_of(&u32::MAX),
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+        });
+        let update_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("update"),
+            layout: &layouts.update,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 4,
+                resource: bad_buf.as_entire_binding(),
+            }],
+        });
+        Buffers {
+            fields,
+            fields_bind,
+            step_buf,
+            step_binds,
+            amps_buf,
+            ode_bind,
+            update_bind,
+            bad_buf,
+        }
+    })
+}
+
 impl GpuSimulation {
     pub fn new(
         mesh: &VoxelMesh,
@@ -192,7 +541,6 @@ impl GpuSimulation {
             expected: "< 2^32 on the GPU",
         })?;
         let gpu = GpuDevice::open()?;
-        let limits = gpu.limits.clone();
         let op = DiffusionOperator::new(
             mesh,
             &config.conductivity,
@@ -215,83 +563,14 @@ impl GpuSimulation {
                 expected: "fewer than 2^24 distinct sets of stimulated cells",
             });
         }
-
-        // The field store: rows of n values, as many rows per buffer as a binding allows.
-        let row_bytes = u64::from(n) * 4;
-        let max_binding = binding_limit(&limits, &options);
-        let rows_per_buffer =
-            u32::try_from((max_binding / row_bytes).min(u64::from(model.total_rows)))
-                .unwrap_or(model.total_rows);
-        if rows_per_buffer == 0 {
-            return Err(SolverError::Device(format!(
-                "{}: one state row of {n} cells ({row_bytes} bytes) exceeds the storage binding limit of {max_binding} bytes",
-                gpu.info.name
-            )));
-        }
-        let n_buffers = model.total_rows.div_ceil(rows_per_buffer);
-        // The ODE kernel binds the store plus three buffers.
-        let max_storage = limits.max_storage_buffers_per_shader_stage;
-        if n_buffers + 3 > max_storage {
-            return Err(SolverError::Device(format!(
-                "{}: the state of {n} cells needs {n_buffers} storage bindings of at most {max_binding} bytes, plus 3; the device allows {max_storage} per shader stage",
-                gpu.info.name
-            )));
-        }
-        let groups_total = n.div_ceil(WORKGROUP);
-        let max_groups = limits
-            .max_compute_workgroups_per_dimension
-            .min(options.max_workgroups_per_dimension.unwrap_or(u32::MAX))
-            .max(1);
-        let gx = groups_total.min(max_groups);
-        let gy = groups_total.div_ceil(gx);
-        if gy > max_groups {
-            return Err(SolverError::Device(format!(
-                "{}: {n} cells need {gy} rows of {gx} workgroups, over the device's limit",
-                gpu.info.name
-            )));
-        }
-        let ecg_groups = n.div_ceil(ECG_CELLS_PER_GROUP);
-        let (t_rows, t_cols, t_vmin, t_per_mv, t_values) = &model.table;
-        let param_base = t_values.len();
-
-        // The shader: a header with this mesh's sizes, the kernels, the model.
-        let mut header = format!(
-            "const NCELLS: u32 = {n}u;\nconst RPB: u32 = {rows_per_buffer}u;\n\
-             const WORKGROUP: u32 = {WORKGROUP}u;\nconst ECG_THREADS: u32 = {ECG_THREADS}u;\n\
-             const ECG_CELLS_PER_THREAD: u32 = {ECG_CELLS_PER_THREAD}u;\n\
-             const ROW_STRIDE: u32 = {}u;\nconst ECG_GROUPS: u32 = {ecg_groups}u;\n\
-             const TABLE_ROWS: u32 = {t_rows}u;\nconst TABLE_COLS: u32 = {t_cols}u;\n\
-             const TABLE_VMIN_MV: f32 = {t_vmin:?};\nconst TABLE_ROWS_PER_MV: f32 = {t_per_mv:?};\n\
-             const PARAM_BASE: u32 = {param_base}u;\nconst NPARAMS: u32 = {}u;\n",
-            gx * WORKGROUP,
-            model.nparams
-        );
-        for b in 0..n_buffers {
-            header +=
-                &format!("@group(0) @binding({b}) var<storage, read_write> f{b}: array<f32>;\n");
-        }
-        let arms = |body: &dyn Fn(u32) -> String| -> String {
-            let mut s = String::new();
-            for b in 0..n_buffers - 1 {
-                s += &format!("case {b}u: {{ {} }}\n", body(b));
-            }
-            s += &format!("default: {{ {} }}\n", body(n_buffers - 1));
-            s
-        };
-        header += &format!(
-            "fn ld(r: u32, c: u32) -> f32 {{\n let i = (r % RPB) * NCELLS + c;\n switch r / RPB {{\n{}}}\n}}\n",
-            arms(&|b| format!("return f{b}[i];"))
-        );
-        header += &format!(
-            "fn st(r: u32, c: u32, x: f32) {{\n let i = (r % RPB) * NCELLS + c;\n switch r / RPB {{\n{}}}\n}}\n",
-            arms(&|b| format!("f{b}[i] = x;"))
-        );
-        header += &model.row_constants();
-        let source = format!(
-            "{header}\n{}\n{}",
-            include_str!("shaders/kernels.wgsl"),
-            model.source
-        );
+        // Per cell: its parameter set in the low byte, its stimulus group above.
+        let cell_info: Vec<u32> = param_index
+            .iter()
+            .zip(&group_of_cell)
+            .map(|(&p, &g)| u32::from(p) | (g << 8))
+            .collect();
+        let store = store_layout(&gpu, n, &model, &options)?;
+        let source = shader_source(n, &store, &model);
         let device = &gpu.device;
         let module = gpu.scoped("compiling the solver's shaders", || {
             device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -299,200 +578,25 @@ impl GpuSimulation {
                 source: wgpu::ShaderSource::Wgsl(source.into()),
             })
         })?;
-
-        // Layouts: group 0 the store, group 1 the step, group 2 the kernel's own buffers.
-        let fields_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("fields"),
-            entries: &(0..n_buffers)
-                .map(|b| storage_entry(b, false))
-                .collect::<Vec<_>>(),
-        });
-        let step_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("step"),
-            entries: &[wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::COMPUTE,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
-                count: None,
-            }],
-        });
-        let own = |label, entries: &[wgpu::BindGroupLayoutEntry]| {
-            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                label: Some(label),
-                entries,
-            })
-        };
-        let ode_layout = own(
-            "ode",
-            &[
-                storage_entry(0, true),
-                storage_entry(1, true),
-                storage_entry(7, true),
-            ],
-        );
-        let spmv_layout = own("spmv", &[storage_entry(2, true), storage_entry(3, true)]);
-        let update_layout = own("update", &[storage_entry(4, false)]);
-        let ecg_layout = own("ecg", &[storage_entry(5, true), storage_entry(6, false)]);
-        let pipeline = |entry: &str, own: &wgpu::BindGroupLayout, track: bool| {
-            let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(entry),
-                bind_group_layouts: &[Some(&fields_layout), Some(&step_layout), Some(own)],
-                immediate_size: 0,
-            });
-            let constants: &[(&str, f64)] = if entry == "update_main" {
-                if track {
-                    &[("TRACK", 1.0)]
-                } else {
-                    &[("TRACK", 0.0)]
-                }
-            } else {
-                &[]
-            };
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(&layout),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants,
-                    ..Default::default()
-                },
-                cache: None,
-            })
-        };
-        let pipes = gpu.scoped("building the solver's pipelines", || Pipelines {
-            ode: pipeline("ode_main", &ode_layout, false),
-            spmv: pipeline("spmv_main", &spmv_layout, false),
-            update: pipeline("update_main", &update_layout, false),
-            update_track: pipeline("update_main", &update_layout, true),
-            ecg: pipeline("ecg_main", &ecg_layout, false),
-            ecg_layout: ecg_layout.clone(),
-            spmv_layout: spmv_layout.clone(),
-        })?;
-
-        // Buffers.
-        let (fields, fields_bind, step_buf, step_binds, amps_buf, ode_bind, update_bind, bad_buf) =
-            gpu.scoped("allocating the solver's buffers", || {
-                let usage = wgpu::BufferUsages::STORAGE
-                    | wgpu::BufferUsages::COPY_SRC
-                    | wgpu::BufferUsages::COPY_DST;
-                let fields: Vec<wgpu::Buffer> = (0..n_buffers)
-                    .map(|b| {
-                        let rows = rows_per_buffer.min(model.total_rows - b * rows_per_buffer);
-                        device.create_buffer(&wgpu::BufferDescriptor {
-                            label: Some("fields"),
-                            size: u64::from(rows) * row_bytes,
-                            usage,
-                            mapped_at_creation: false,
-                        })
-                    })
-                    .collect();
-                let fields_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("fields"),
-                    layout: &fields_layout,
-                    entries: &fields
-                        .iter()
-                        .enumerate()
-                        .map(|(b, buf)| wgpu::BindGroupEntry {
-                            binding: b as u32,
-                            resource: buf.as_entire_binding(),
-                        })
-                        .collect::<Vec<_>>(),
-                });
-                let slots = u64::from(options.steps_per_submit);
-                let step_buf = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("steps"),
-                    size: slots * STEP_STRIDE,
-                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                let step_binds = (0..slots)
-                    .map(|k| {
-                        device.create_bind_group(&wgpu::BindGroupDescriptor {
-                            label: Some("step"),
-                            layout: &step_layout,
-                            entries: &[wgpu::BindGroupEntry {
-                                binding: 0,
-                                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                                    buffer: &step_buf,
-                                    offset: k * STEP_STRIDE,
-                                    size: wgpu::BufferSize::new(STEP_BYTES),
-                                }),
-                            }],
-                        })
-                    })
-                    .collect();
-                let mut cst: Vec<f32> = t_values.clone();
-                cst.extend_from_slice(&model.params);
-                let cst_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("tables and parameters"),
-                    contents: bytemuck::cast_slice(&cst),
-                    usage: wgpu::BufferUsages::STORAGE,
-                });
-                let amps_buf = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("stimulus amplitudes"),
-                    size: slots * groups.len() as u64 * 4,
-                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                let info: Vec<u32> = param_index
-                    .iter()
-                    .zip(&group_of_cell)
-                    .map(|(&p, &g)| u32::from(p) | (g << 8))
-                    .collect();
-                let info_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("cell info"),
-                    contents: bytemuck::cast_slice(&info),
-                    usage: wgpu::BufferUsages::STORAGE,
-                });
-                let ode_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("ode"),
-                    layout: &ode_layout,
-                    entries: &[
-                        wgpu::BindGroupEntry {
-                            binding: 0,
-                            resource: cst_buf.as_entire_binding(),
-                        },
-                        wgpu::BindGroupEntry {
-                            binding: 1,
-                            resource: amps_buf.as_entire_binding(),
-                        },
-                        wgpu::BindGroupEntry {
-                            binding: 7,
-                            resource: info_buf.as_entire_binding(),
-                        },
-                    ],
-                });
-                let bad_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("non-finite cell"),
-                    contents: bytemuck::bytes_of(&u32::MAX),
-                    usage: wgpu::BufferUsages::STORAGE
-                        | wgpu::BufferUsages::COPY_SRC
-                        | wgpu::BufferUsages::COPY_DST,
-                });
-                let update_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("update"),
-                    layout: &update_layout,
-                    entries: &[wgpu::BindGroupEntry {
-                        binding: 4,
-                        resource: bad_buf.as_entire_binding(),
-                    }],
-                });
-                (
-                    fields,
-                    fields_bind,
-                    step_buf,
-                    step_binds,
-                    amps_buf,
-                    ode_bind,
-                    update_bind,
-                    bad_buf,
-                )
-            })?;
+        let (layouts, pipes) = build_pipelines(&gpu, &module, store.n_buffers)?;
+        let Buffers {
+            fields,
+            fields_bind,
+            step_buf,
+            step_binds,
+            amps_buf,
+            ode_bind,
+            update_bind,
+            bad_buf,
+        } = allocate_buffers(
+            &gpu,
+            &layouts,
+            &store,
+            &model,
+            &options,
+            groups.len(),
+            &cell_info,
+        )?;
         let spmv_bind = operator_bind(&gpu, &pipes.spmv_layout, &op)?;
 
         // Initial state on the host, uploaded before the first step.
@@ -516,7 +620,7 @@ impl GpuSimulation {
             stimuli,
             groups,
             substeps,
-            rows_per_buffer,
+            rows_per_buffer: store.rows_per_buffer,
             fields,
             fields_bind,
             step_buf,
@@ -527,7 +631,7 @@ impl GpuSimulation {
             update_bind,
             bad_buf,
             pipes,
-            dispatch: (gx, gy),
+            dispatch: store.dispatch,
             lead_field: Vec::new(),
             host: Some(host),
             activation: vec![f32::NAN; nu],
