@@ -460,143 +460,170 @@ fn bag_path(param: &str, session: &str, rosbag2: bool) -> PathBuf {
 }
 
 /// Records the session until shutdown, then finishes the bag.
-pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
-    let p = &ctx.params;
-    let layout = p.string("layout");
-    let rosbag2 = match layout.as_str() {
-        "mcap" => false,
-        "rosbag2" => true,
-        other => {
+/// What the recorder's parameters ask for, checked.
+struct RecordingPlan {
+    want_views: bool,
+    vm_stride: u64,
+    heart_vm_stride: u64,
+    topics: Vec<String>,
+    /// The rosbag2 folder, when that is the layout.
+    dir: Option<PathBuf>,
+    file: PathBuf,
+    launch_file: String,
+    launch_text: String,
+    nodes: Vec<String>,
+    recorder_params: serde_json::Map<String, serde_json::Value>,
+}
+
+impl RecordingPlan {
+    fn from_params(ctx: &NodeContext) -> Result<Self, NodeError> {
+        let p = &ctx.params;
+        let layout = p.string("layout");
+        let rosbag2 = match layout.as_str() {
+            "mcap" => false,
+            "rosbag2" => true,
+            other => {
+                return Err(NodeError::Input {
+                    what: "parameter layout".into(),
+                    reason: format!("{other:?}: expected mcap or rosbag2"),
+                });
+            }
+        };
+        let want_views = p.bool("foxglove_views");
+        if want_views && rosbag2 {
             return Err(NodeError::Input {
-                what: "parameter layout".into(),
-                reason: format!("{other:?}: expected mcap or rosbag2"),
+                what: "parameter foxglove_views".into(),
+                reason: "needs layout = \"mcap\": rosbag2 readers (rosbags) refuse a bag holding JSON channels".into(),
             });
         }
-    };
-    let want_views = p.bool("foxglove_views");
-    if want_views && rosbag2 {
-        return Err(NodeError::Input {
-            what: "parameter foxglove_views".into(),
-            reason: "needs layout = \"mcap\": rosbag2 readers (rosbags) refuse a bag holding JSON channels".into(),
-        });
-    }
-    let vm_stride = u64::try_from(p.i64("vm_stride")).unwrap_or(0);
-    let heart_vm_stride = u64::try_from(p.i64("heart_vm_stride")).unwrap_or(1);
-    let requested = p.list("topics");
-    let topics: Vec<String> = if requested.is_empty() {
-        cardiotwin_msgs::ALL_TOPICS
-            .iter()
-            .map(|t| t.to_string())
-            .collect()
-    } else {
-        requested
-    };
-    let session = ctx.bus.session().to_string();
-    let path = bag_path(&p.string("bag"), &session, rosbag2);
-    let (dir, file) = if rosbag2 {
-        let (d, f) = rosbag2::layout(&path);
-        (Some(d), f)
-    } else {
-        (None, path.clone())
-    };
-    let launch_file = p.string("launch_file");
-    let mut launch_text = p.string("launch_text");
-    if launch_text.is_empty() && !launch_file.is_empty() {
-        match std::fs::read_to_string(&launch_file) {
-            Ok(t) => launch_text = t,
-            Err(e) => tracing::warn!("launch file {launch_file} not stored in the bag: {e}"),
+        let requested = p.list("topics");
+        let topics: Vec<String> = if requested.is_empty() {
+            cardiotwin_msgs::ALL_TOPICS
+                .iter()
+                .map(|t| t.to_string())
+                .collect()
+        } else {
+            requested
+        };
+        let path = bag_path(&p.string("bag"), ctx.bus.session(), rosbag2);
+        let (dir, file) = if rosbag2 {
+            let (d, f) = rosbag2::layout(&path);
+            (Some(d), f)
+        } else {
+            (None, path.clone())
+        };
+        let launch_file = p.string("launch_file");
+        let mut launch_text = p.string("launch_text");
+        if launch_text.is_empty() && !launch_file.is_empty() {
+            match std::fs::read_to_string(&launch_file) {
+                Ok(t) => launch_text = t,
+                Err(e) => tracing::warn!("launch file {launch_file} not stored in the bag: {e}"),
+            }
         }
+        Ok(Self {
+            want_views,
+            vm_stride: u64::try_from(p.i64("vm_stride")).unwrap_or(0),
+            heart_vm_stride: u64::try_from(p.i64("heart_vm_stride")).unwrap_or(1),
+            topics,
+            dir,
+            file,
+            launch_file,
+            launch_text,
+            nodes: p.list("nodes"),
+            recorder_params: param_specs()
+                .iter()
+                .filter(|s| s.name != "launch_text")
+                .filter_map(|s| p.get(s.name).map(|v| (s.name.to_string(), v.clone())))
+                .collect(),
+        })
     }
-    let nodes = p.list("nodes");
-    let recorder_params: serde_json::Map<String, serde_json::Value> = param_specs()
-        .iter()
-        .filter(|s| s.name != "launch_text")
-        .filter_map(|s| p.get(s.name).map(|v| (s.name.to_string(), v.clone())))
-        .collect();
 
-    let mut bag = BagWriter::create(&file).map_err(bag_err)?;
-    let mut session_meta = BTreeMap::from([
-        ("session".to_string(), session.clone()),
-        (
-            "transport".to_string(),
-            ctx.bus.transport_kind().to_string(),
-        ),
-        (
-            "cardiotwin_version".to_string(),
-            env!("CARGO_PKG_VERSION").to_string(),
-        ),
-        ("recorder_node".to_string(), ctx.name().to_string()),
-        ("started_unix_ns".to_string(), wall_time_ns().to_string()),
-        ("topics".to_string(), topics.join(",")),
-        (
-            "recorder_params".to_string(),
-            serde_json::Value::Object(recorder_params).to_string(),
-        ),
-        (
-            "msgs_schema_note".to_string(),
-            "payloads are cardiotwin CDR; header.schema names type and version".to_string(),
-        ),
-    ]);
-    if let Some(rev) = GIT_REVISION {
-        session_meta.insert("git_revision".into(), rev.into());
-    }
-    if !launch_text.is_empty() {
-        session_meta.insert("launch_text".into(), launch_text);
-    }
-    if !launch_file.is_empty() {
-        session_meta.insert("launch_file".into(), launch_file);
-    }
-    bag.write_metadata("session", session_meta)
-        .map_err(bag_err)?;
-    let mut view_channels = BTreeMap::new();
-    let views = if want_views {
-        let v = views::Views::new(heart_vm_stride, views::EcgPlots::Baseline);
-        // The fixed view channels exist from the start, so every bag of a session has them.
-        for (topic, schema_name) in v.topics() {
-            let schema = views::schema_of(schema_name).unwrap_or_default();
-            let c = bag
-                .add_json_channel(&topic, schema_name, &schema)
-                .map_err(bag_err)?;
-            view_channels.insert(topic, c);
+    /// The bag's "session" metadata record.
+    fn session_metadata(&self, ctx: &NodeContext) -> BTreeMap<String, String> {
+        let mut meta = BTreeMap::from([
+            ("session".to_string(), ctx.bus.session().to_string()),
+            (
+                "transport".to_string(),
+                ctx.bus.transport_kind().to_string(),
+            ),
+            (
+                "cardiotwin_version".to_string(),
+                env!("CARGO_PKG_VERSION").to_string(),
+            ),
+            ("recorder_node".to_string(), ctx.name().to_string()),
+            ("started_unix_ns".to_string(), wall_time_ns().to_string()),
+            ("topics".to_string(), self.topics.join(",")),
+            (
+                "recorder_params".to_string(),
+                serde_json::Value::Object(self.recorder_params.clone()).to_string(),
+            ),
+            (
+                "msgs_schema_note".to_string(),
+                "payloads are cardiotwin CDR; header.schema names type and version".to_string(),
+            ),
+        ]);
+        if let Some(rev) = GIT_REVISION {
+            meta.insert("git_revision".into(), rev.into());
         }
-        Some(v)
-    } else {
-        None
-    };
-    let mut rec = Recorder {
-        bag,
-        views,
-        view_channels,
-        subs: Vec::new(),
-        readers: Readers::default(),
-        param_nodes: BTreeSet::new(),
-        record_params: topics.iter().any(|t| t == "params"),
-        last_params: BTreeMap::new(),
-        invalid: 0,
-    };
-    let result = record(ctx, &mut rec, &topics, vm_stride, &nodes);
-    // Whatever happened, stop the readers and close the file properly.
-    let drained = drain(ctx, &mut rec);
+        if !self.launch_text.is_empty() {
+            meta.insert("launch_text".into(), self.launch_text.clone());
+        }
+        if !self.launch_file.is_empty() {
+            meta.insert("launch_file".into(), self.launch_file.clone());
+        }
+        meta
+    }
+}
+
+/// The Foxglove views, with their fixed channels added to `bag` from the start so every bag
+/// of a session has them.
+fn open_views(
+    bag: &mut BagWriter,
+    plan: &RecordingPlan,
+) -> Result<(Option<views::Views>, BTreeMap<String, u16>), NodeError> {
+    let mut channels = BTreeMap::new();
+    if !plan.want_views {
+        return Ok((None, channels));
+    }
+    let v = views::Views::new(plan.heart_vm_stride, views::EcgPlots::Baseline);
+    for (topic, schema_name) in v.topics() {
+        let schema = views::schema_of(schema_name).unwrap_or_default();
+        let c = bag
+            .add_json_channel(&topic, schema_name, &schema)
+            .map_err(bag_err)?;
+        channels.insert(topic, c);
+    }
+    Ok((Some(v), channels))
+}
+
+/// Closes the bag with the last parameters of every node and, for rosbag2, its
+/// metadata.yaml. What stopped the recording (a full disk, say) is the error to report; a bag
+/// that could not be finished after it is expected and only noted: its chunks so far are on
+/// disk.
+fn finish_bag(
+    rec: Recorder,
+    plan: &RecordingPlan,
+    result: Result<(), NodeError>,
+) -> Result<(), NodeError> {
     let Recorder {
-        bag,
+        mut bag,
         last_params,
         invalid,
         ..
     } = rec;
-    let mut params_meta = BTreeMap::new();
-    for (node, values) in &last_params {
-        params_meta.insert(
-            node.clone(),
-            serde_json::to_string(values).unwrap_or_default(),
-        );
-    }
-    let mut bag = bag;
+    let params_meta: BTreeMap<String, String> = last_params
+        .iter()
+        .map(|(node, values)| {
+            (
+                node.clone(),
+                serde_json::to_string(values).unwrap_or_default(),
+            )
+        })
+        .collect();
     let finished = bag
         .write_metadata("parameters", params_meta)
         .and_then(|()| bag.finish())
         .map_err(bag_err);
-    // What stopped the recording (a full disk, say) is the error to report; a bag that could
-    // not be finished after it is expected and only noted: its chunks so far are on disk.
     let (result, finished) = match (result, finished) {
         (Err(e), Err(f)) => {
             tracing::warn!(
@@ -607,8 +634,9 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         (_, Err(f)) => return Err(f),
         (r, Ok(finished)) => (r, finished),
     };
-    if let Some(dir) = &dir {
-        let name = file
+    if let Some(dir) = &plan.dir {
+        let name = plan
+            .file
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
@@ -621,7 +649,12 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         )
         .map_err(bag_err)?;
     }
-    let where_ = dir.as_ref().unwrap_or(&file).display().to_string();
+    let where_ = plan
+        .dir
+        .as_ref()
+        .unwrap_or(&plan.file)
+        .display()
+        .to_string();
     tracing::info!(
         messages = finished.messages,
         bytes = finished.bytes,
@@ -630,11 +663,32 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         finished.messages,
         finished.bytes as f64 / f64::from(1 << 20)
     );
-    result?;
-    drained?;
-    Ok(())
+    result
 }
 
+pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
+    let plan = RecordingPlan::from_params(ctx)?;
+    let mut bag = BagWriter::create(&plan.file).map_err(bag_err)?;
+    bag.write_metadata("session", plan.session_metadata(ctx))
+        .map_err(bag_err)?;
+    let (views, view_channels) = open_views(&mut bag, &plan)?;
+    let mut rec = Recorder {
+        bag,
+        views,
+        view_channels,
+        subs: Vec::new(),
+        readers: Readers::default(),
+        param_nodes: BTreeSet::new(),
+        record_params: plan.topics.iter().any(|t| t == "params"),
+        last_params: BTreeMap::new(),
+        invalid: 0,
+    };
+    let result = record(ctx, &mut rec, &plan.topics, plan.vm_stride, &plan.nodes);
+    // Whatever happened, stop the readers and close the file properly.
+    let drained = drain(ctx, &mut rec);
+    finish_bag(rec, &plan, result)?;
+    drained
+}
 fn record(
     ctx: &mut NodeContext,
     rec: &mut Recorder,
