@@ -250,38 +250,27 @@ pub fn scan(path: &Path, visit: &mut dyn BagVisitor) -> Result<BagScan, BagError
         .map_err(|e| BagError::io(path, "reading the file size", e))?
         .len();
     let mut source = BufReader::with_capacity(1 << 20, file);
-    // Lengths read from a damaged file are bounded before anything is allocated: no record
-    // is longer than the file, and no chunk inflates beyond 64x the file (zstd of CDR
-    // reaches a few x), with 64 MiB always allowed.
-    let limit = usize::try_from(file_bytes.saturating_mul(64).clamp(64 << 20, 4 << 30))
-        .unwrap_or(usize::MAX);
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            // A chunk is checked whole before any of its messages is used: a damaged chunk
-            // contributes nothing, so repair never copies corrupt messages.
-            .with_prevalidate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true)
-            .with_record_length_limit(limit),
-    );
-    let mut out = BagScan {
-        path: path.to_path_buf(),
-        file_bytes,
-        profile: String::new(),
-        library: String::new(),
-        schemas: BTreeMap::new(),
-        channels: BTreeMap::new(),
-        counts: BTreeMap::new(),
-        messages: 0,
-        start_ns: None,
-        end_ns: None,
-        metadata: Vec::new(),
-        complete: false,
-        unfinished: None,
+    let mut reader = checked_reader(file_bytes);
+    let mut s = Scan {
+        out: BagScan {
+            path: path.to_path_buf(),
+            file_bytes,
+            profile: String::new(),
+            library: String::new(),
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            counts: BTreeMap::new(),
+            messages: 0,
+            start_ns: None,
+            end_ns: None,
+            metadata: Vec::new(),
+            complete: false,
+            unfinished: None,
+        },
+        records: 0,
+        saw_footer: false,
+        in_summary: false,
     };
-    let mut records = 0u64;
-    let mut saw_footer = false;
-    let mut in_summary = false;
     let mut stop: Option<Stop> = None;
     while let Some(event) = reader.next_event() {
         let event = match event {
@@ -303,127 +292,181 @@ pub fn scan(path: &Path, visit: &mut dyn BagVisitor) -> Result<BagScan, BagError
                 reader.notify_read(n);
             }
             LinearReadEvent::Record { opcode, data } => {
-                records += 1;
-                // The mcap crate allocates whatever a length field inside a record claims
-                // before reading it: check them against the record first.
-                if let Err(why) = check_lengths(opcode, data) {
-                    stop = Some(Stop::Damaged(format!(
-                        "record {records} (opcode {opcode:#04x}) is malformed: {why}"
-                    )));
+                if let Some(why) = s.record(opcode, data, visit)? {
+                    stop = Some(why);
                     break;
                 }
-                let record = match mcap::parse_record(opcode, data) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        stop = Some(Stop::Damaged(format!(
-                            "record {records} (opcode {opcode:#04x}) does not parse: {e}"
-                        )));
-                        break;
-                    }
+            }
+        }
+    }
+    s.conclude(stop)
+}
+
+/// A reader that checks every CRC and bounds every length before it allocates: no record is
+/// longer than the file, and no chunk inflates beyond 64x the file (zstd of CDR reaches a few
+/// x), with 64 MiB always allowed. A chunk is checked whole before any of its messages is
+/// used: a damaged chunk contributes nothing, so repair never copies corrupt messages.
+fn checked_reader(file_bytes: u64) -> LinearReader {
+    let limit = usize::try_from(file_bytes.saturating_mul(64).clamp(64 << 20, 4 << 30))
+        .unwrap_or(usize::MAX);
+    LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_prevalidate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_record_length_limit(limit),
+    )
+}
+
+/// What a scan has read so far.
+struct Scan {
+    out: BagScan,
+    records: u64,
+    saw_footer: bool,
+    in_summary: bool,
+}
+
+impl Scan {
+    /// One record: handed to the visitor and noted; `Some` when it is damaged and the scan
+    /// stops there.
+    fn record(
+        &mut self,
+        opcode: u8,
+        data: &[u8],
+        visit: &mut dyn BagVisitor,
+    ) -> Result<Option<Stop>, BagError> {
+        self.records += 1;
+        let records = self.records;
+        let out = &mut self.out;
+        // The mcap crate allocates whatever a length field inside a record claims before
+        // reading it: check them against the record first.
+        if let Err(why) = check_lengths(opcode, data) {
+            return Ok(Some(Stop::Damaged(format!(
+                "record {records} (opcode {opcode:#04x}) is malformed: {why}"
+            ))));
+        }
+        let record = match mcap::parse_record(opcode, data) {
+            Ok(r) => r,
+            Err(e) => {
+                return Ok(Some(Stop::Damaged(format!(
+                    "record {records} (opcode {opcode:#04x}) does not parse: {e}"
+                ))));
+            }
+        };
+        match record {
+            Record::Header(h) => {
+                visit.header(&h.profile)?;
+                out.profile = h.profile;
+                out.library = h.library;
+            }
+            Record::Schema { header, data } if !self.in_summary => {
+                let s = SchemaRec {
+                    id: header.id,
+                    name: header.name,
+                    encoding: header.encoding,
+                    data: data.into_owned(),
                 };
-                match record {
-                    Record::Header(h) => {
-                        visit.header(&h.profile)?;
-                        out.profile = h.profile;
-                        out.library = h.library;
-                    }
-                    Record::Schema { header, data } if !in_summary => {
-                        let s = SchemaRec {
-                            id: header.id,
-                            name: header.name,
-                            encoding: header.encoding,
-                            data: data.into_owned(),
-                        };
-                        visit.schema(&s)?;
-                        out.schemas.insert(s.id, s);
-                    }
-                    Record::Channel(c) if !in_summary => {
-                        let c = ChannelRec {
-                            id: c.id,
-                            topic: c.topic,
-                            schema_id: c.schema_id,
-                            message_encoding: c.message_encoding,
-                            metadata: c.metadata,
-                        };
-                        visit.channel(&c)?;
-                        out.channels.insert(c.id, c);
-                    }
-                    Record::Message { header, data } => {
-                        let Some(channel) = out.channels.get(&header.channel_id) else {
-                            stop = Some(Stop::Damaged(format!(
-                                "message {} refers to channel {} that was never declared",
-                                out.messages + 1,
-                                header.channel_id
-                            )));
-                            break;
-                        };
-                        visit.message(channel, &header, &data)?;
-                        out.messages += 1;
-                        *out.counts.entry(header.channel_id).or_default() += 1;
-                        out.start_ns = Some(
-                            out.start_ns
-                                .map_or(header.log_time, |t| t.min(header.log_time)),
-                        );
-                        out.end_ns = Some(
-                            out.end_ns
-                                .map_or(header.log_time, |t| t.max(header.log_time)),
-                        );
-                    }
-                    Record::Metadata(m) if !in_summary => {
-                        let m = MetadataRec {
-                            name: m.name,
-                            metadata: m.metadata,
-                        };
-                        visit.metadata(&m)?;
-                        out.metadata.push(m);
-                    }
-                    Record::DataEnd(_) => in_summary = true,
-                    Record::Footer(_) => saw_footer = true,
-                    _ => {}
+                visit.schema(&s)?;
+                out.schemas.insert(s.id, s);
+            }
+            Record::Channel(c) if !self.in_summary => {
+                let c = ChannelRec {
+                    id: c.id,
+                    topic: c.topic,
+                    schema_id: c.schema_id,
+                    message_encoding: c.message_encoding,
+                    metadata: c.metadata,
+                };
+                visit.channel(&c)?;
+                out.channels.insert(c.id, c);
+            }
+            Record::Message { header, data } => {
+                let Some(channel) = out.channels.get(&header.channel_id) else {
+                    return Ok(Some(Stop::Damaged(format!(
+                        "message {} refers to channel {} that was never declared",
+                        out.messages + 1,
+                        header.channel_id
+                    ))));
+                };
+                visit.message(channel, &header, &data)?;
+                out.messages += 1;
+                *out.counts.entry(header.channel_id).or_default() += 1;
+                out.start_ns = Some(
+                    out.start_ns
+                        .map_or(header.log_time, |t| t.min(header.log_time)),
+                );
+                out.end_ns = Some(
+                    out.end_ns
+                        .map_or(header.log_time, |t| t.max(header.log_time)),
+                );
+            }
+            Record::Metadata(m) if !self.in_summary => {
+                let m = MetadataRec {
+                    name: m.name,
+                    metadata: m.metadata,
+                };
+                visit.metadata(&m)?;
+                out.metadata.push(m);
+            }
+            Record::DataEnd(_) => self.in_summary = true,
+            Record::Footer(_) => self.saw_footer = true,
+            _ => {}
+        }
+        Ok(None)
+    }
+
+    /// How the bag ended: complete, unfinished (cut short, or a damaged index after every
+    /// message), or an error when it is no MCAP or damaged among its messages.
+    fn conclude(self, stop: Option<Stop>) -> Result<BagScan, BagError> {
+        let Self {
+            mut out,
+            records,
+            saw_footer,
+            in_summary,
+        } = self;
+        let path = out.path.clone();
+        let file_bytes = out.file_bytes;
+        match stop {
+            None => {
+                out.complete = saw_footer;
+                if !saw_footer {
+                    out.unfinished = Some("no footer".into());
+                }
+            }
+            Some(Stop::Eof(reason)) => {
+                if records == 0 {
+                    return Err(BagError::NotMcap {
+                        path: path.clone(),
+                        reason: format!("{file_bytes} bytes, too short for the MCAP magic"),
+                    });
+                }
+                out.unfinished = Some(if in_summary {
+                    format!("{reason}, inside the summary section")
+                } else {
+                    format!("{reason}, before the summary section")
+                });
+            }
+            Some(Stop::Damaged(reason)) => {
+                if records == 0 {
+                    return Err(BagError::NotMcap {
+                        path: path.clone(),
+                        reason,
+                    });
+                }
+                if in_summary {
+                    // Every message was read; only the index after them is bad.
+                    out.unfinished = Some(format!("damaged summary section: {reason}"));
+                } else {
+                    return Err(BagError::Damaged {
+                        path: path.clone(),
+                        messages: out.messages,
+                        reason,
+                    });
                 }
             }
         }
+        Ok(out)
     }
-    match stop {
-        None => {
-            out.complete = saw_footer;
-            if !saw_footer {
-                out.unfinished = Some("no footer".into());
-            }
-        }
-        Some(Stop::Eof(reason)) => {
-            if records == 0 {
-                return Err(BagError::NotMcap {
-                    path: path.to_path_buf(),
-                    reason: format!("{file_bytes} bytes, too short for the MCAP magic"),
-                });
-            }
-            out.unfinished = Some(if in_summary {
-                format!("{reason}, inside the summary section")
-            } else {
-                format!("{reason}, before the summary section")
-            });
-        }
-        Some(Stop::Damaged(reason)) => {
-            if records == 0 {
-                return Err(BagError::NotMcap {
-                    path: path.to_path_buf(),
-                    reason,
-                });
-            }
-            if in_summary {
-                // Every message was read; only the index after them is bad.
-                out.unfinished = Some(format!("damaged summary section: {reason}"));
-            } else {
-                return Err(BagError::Damaged {
-                    path: path.to_path_buf(),
-                    messages: out.messages,
-                    reason,
-                });
-            }
-        }
-    }
-    Ok(out)
 }
 
 /// What `bag repair` did.
