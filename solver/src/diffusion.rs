@@ -82,6 +82,217 @@ impl CgWorkspace {
     }
 }
 
+/// Refuses what would make `A` meaningless: a bad mesh, non-positive `chi` or `Cm`, negative
+/// or non-finite conductivities and multipliers.
+fn check_inputs(
+    mesh: &VoxelMesh,
+    conductivity: &Conductivity,
+    chi_per_mm: f64,
+    cm_uf_per_cm2: f64,
+) -> Result<(), SolverError> {
+    mesh.validate()?;
+    for (name, value) in [("chi_per_mm", chi_per_mm), ("cm_uf_per_cm2", cm_uf_per_cm2)] {
+        if !(value.is_finite() && value > 0.0) {
+            return Err(SolverError::Parameter {
+                name,
+                value,
+                expected: "finite and > 0",
+            });
+        }
+    }
+    for (name, value) in [
+        ("conductivity.fibre_s_per_m", conductivity.fibre_s_per_m),
+        ("conductivity.sheet_s_per_m", conductivity.sheet_s_per_m),
+        ("conductivity.normal_s_per_m", conductivity.normal_s_per_m),
+    ] {
+        if !(value.is_finite() && value >= 0.0) {
+            return Err(SolverError::Parameter {
+                name,
+                value,
+                expected: "finite and >= 0",
+            });
+        }
+    }
+    if let Some(c) = mesh
+        .conductivity_scale
+        .iter()
+        .position(|s| !(s.is_finite() && *s >= 0.0))
+    {
+        return Err(SolverError::Parameter {
+            name: "mesh.conductivity_scale",
+            value: f64::from(mesh.conductivity_scale[c]),
+            expected: "finite and >= 0",
+        });
+    }
+    Ok(())
+}
+
+/// The mesh's cells by grid position, for the corner (vertex) terms' neighbourhoods.
+struct CellGrid {
+    dims: [u32; 3],
+    cell: Vec<u32>,
+}
+
+impl CellGrid {
+    fn new(mesh: &VoxelMesh) -> Self {
+        let dims = mesh.dims;
+        let grid_len: usize = dims.iter().map(|&d| d as usize).product();
+        let mut g = Self {
+            dims,
+            cell: vec![NO_NEIGHBOUR; grid_len],
+        };
+        for (c, p) in mesh.ijk.iter().enumerate() {
+            if let Some(f) = g.flat(p.map(i64::from)) {
+                g.cell[f] = c as u32;
+            }
+        }
+        g
+    }
+
+    fn flat(&self, p: [i64; 3]) -> Option<usize> {
+        let dims = self.dims;
+        if p.iter()
+            .zip(dims.iter())
+            .any(|(&a, &d)| a < 0 || a >= i64::from(d))
+        {
+            return None;
+        }
+        Some(p[0] as usize + dims[0] as usize * (p[1] as usize + dims[1] as usize * p[2] as usize))
+    }
+
+    /// The cell at grid position `p`, if there is one.
+    fn lookup(&self, p: [i64; 3]) -> Option<u32> {
+        self.flat(p)
+            .map(|f| self.cell[f])
+            .filter(|&c| c != NO_NEIGHBOUR)
+    }
+}
+
+/// One row of `A` being assembled: (column, value), the diagonal first.
+struct RowEntries(Vec<(u32, f64)>);
+
+impl RowEntries {
+    fn new(c: usize) -> Self {
+        let mut row = Self(Vec::with_capacity(27));
+        row.add(c as u32, 0.0);
+        row
+    }
+
+    fn add(&mut self, col: u32, v: f64) {
+        if let Some(e) = self.0.iter_mut().find(|e| e.0 == col) {
+            e.1 += v;
+        } else {
+            self.0.push((col, v));
+        }
+    }
+
+    fn sorted(mut self) -> Vec<(u32, f64)> {
+        self.0.sort_by_key(|e| e.0);
+        self.0
+    }
+}
+
+/// The two-point flux across each face of cell `c`: the harmonic mean of the two cells'
+/// conductivities along the face normal, times `h * scale` (`scale` = 1 / (chi Cm h^3)).
+fn face_terms(
+    row: &mut RowEntries,
+    mesh: &VoxelMesh,
+    tensors: &[[[f64; 3]; 3]],
+    c: usize,
+    h: f64,
+    scale: f64,
+) {
+    let tc = &tensors[c];
+    for (slot, &nb) in mesh.neighbours[c].iter().enumerate() {
+        if nb == NO_NEIGHBOUR {
+            continue;
+        }
+        let a = slot / 2;
+        let s1 = tc[a][a];
+        let s2 = tensors[nb as usize][a][a];
+        let face = if s1 + s2 > 0.0 {
+            2.0 * s1 * s2 / (s1 + s2)
+        } else {
+            0.0
+        };
+        let k = face * h * scale;
+        row.add(c as u32, k);
+        row.add(nb, -k);
+    }
+}
+
+/// The cross (off-diagonal tensor) terms of cell `c` over the dual blocks around its eight
+/// corners; `weight` is h / 16 / (chi Cm h^3) / 8.
+fn corner_terms(
+    row: &mut RowEntries,
+    mesh: &VoxelMesh,
+    tensors: &[[[f64; 3]; 3]],
+    grid: &CellGrid,
+    c: usize,
+    weight: f64,
+) {
+    let base = mesh.ijk[c].map(i64::from);
+    for o in 0..8usize {
+        let corner = [
+            base[0] - (o & 1) as i64,
+            base[1] - ((o >> 1) & 1) as i64,
+            base[2] - ((o >> 2) & 1) as i64,
+        ];
+        let mut present = [None; 8];
+        for (q, slot) in present.iter_mut().enumerate() {
+            *slot = grid.lookup([
+                corner[0] + (q & 1) as i64,
+                corner[1] + ((q >> 1) & 1) as i64,
+                corner[2] + ((q >> 2) & 1) as i64,
+            ]);
+        }
+        let count = present.iter().filter(|p| p.is_some()).count();
+        if count < 2 {
+            continue;
+        }
+        // Missing cells are ghosts copying a mirror partner (no-flux boundary).
+        let mut src = [0u32; 8];
+        for q in 0..8 {
+            src[q] = match present[q] {
+                Some(id) => id,
+                None => MIRRORS
+                    .iter()
+                    .find_map(|&m| present[q ^ m])
+                    .unwrap_or(c as u32),
+            };
+        }
+        let mut sigma = [[0.0f64; 3]; 3];
+        for id in present.iter().flatten() {
+            for (a, srow) in sigma.iter_mut().enumerate() {
+                for (b, e) in srow.iter_mut().enumerate() {
+                    *e += tensors[*id as usize][a][b];
+                }
+            }
+        }
+        if sigma[0][1] == 0.0 && sigma[0][2] == 0.0 && sigma[1][2] == 0.0 {
+            continue;
+        }
+        // Mean tensor over the present cells times the inside fraction of the dual block
+        // (count / 8): the two factors of count cancel.
+        let sign = |q: usize, a: usize| if (q >> a) & 1 == 1 { 1.0 } else { -1.0 };
+        for q in (0..8).filter(|&q| src[q] == c as u32) {
+            for p in 0..8 {
+                let mut v = 0.0;
+                for a in 0..3 {
+                    for b in 0..3 {
+                        if a != b {
+                            v += sigma[a][b] * sign(q, a) * sign(p, b);
+                        }
+                    }
+                }
+                if v != 0.0 {
+                    row.add(src[p], v * weight);
+                }
+            }
+        }
+    }
+}
+
 impl DiffusionOperator {
     /// Assembles `A` for the mesh's fibres and conductivity multipliers, with `chi` in 1/mm and
     /// `Cm` in uF/cm^2.
@@ -91,164 +302,32 @@ impl DiffusionOperator {
         chi_per_mm: f64,
         cm_uf_per_cm2: f64,
     ) -> Result<Self, SolverError> {
-        mesh.validate()?;
-        for (name, value) in [("chi_per_mm", chi_per_mm), ("cm_uf_per_cm2", cm_uf_per_cm2)] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(SolverError::Parameter {
-                    name,
-                    value,
-                    expected: "finite and > 0",
-                });
-            }
-        }
-        for (name, value) in [
-            ("conductivity.fibre_s_per_m", conductivity.fibre_s_per_m),
-            ("conductivity.sheet_s_per_m", conductivity.sheet_s_per_m),
-            ("conductivity.normal_s_per_m", conductivity.normal_s_per_m),
-        ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(SolverError::Parameter {
-                    name,
-                    value,
-                    expected: "finite and >= 0",
-                });
-            }
-        }
-        if let Some(c) = mesh
-            .conductivity_scale
-            .iter()
-            .position(|s| !(s.is_finite() && *s >= 0.0))
-        {
-            return Err(SolverError::Parameter {
-                name: "mesh.conductivity_scale",
-                value: f64::from(mesh.conductivity_scale[c]),
-                expected: "finite and >= 0",
-            });
-        }
+        check_inputs(mesh, conductivity, chi_per_mm, cm_uf_per_cm2)?;
         let n = mesh.len();
         let h = mesh.spacing_mm;
         // uF/mm^3: 1 uF/cm^2 = 0.01 uF/mm^2.
         let capacitance = chi_per_mm * cm_uf_per_cm2 * 0.01;
         let scale = 1.0 / (capacitance * h * h * h);
         let tensors: Vec<[[f64; 3]; 3]> = (0..n).map(|c| conductivity.tensor(mesh, c)).collect();
-        let dims = mesh.dims;
-        let grid_len: usize = dims.iter().map(|&d| d as usize).product();
-        let mut grid = vec![NO_NEIGHBOUR; grid_len];
-        let flat = |p: [i64; 3]| -> Option<usize> {
-            if p.iter()
-                .zip(dims.iter())
-                .any(|(&a, &d)| a < 0 || a >= i64::from(d))
-            {
-                return None;
-            }
-            Some(
-                p[0] as usize
-                    + dims[0] as usize * (p[1] as usize + dims[1] as usize * p[2] as usize),
-            )
-        };
-        for (c, p) in mesh.ijk.iter().enumerate() {
-            if let Some(f) = flat(p.map(i64::from)) {
-                grid[f] = c as u32;
-            }
-        }
-        let lookup = |p: [i64; 3]| flat(p).map(|f| grid[f]).filter(|&c| c != NO_NEIGHBOUR);
-
+        let grid = CellGrid::new(mesh);
         // Row by row; each face and vertex quantity is computed the same way from either side,
         // so the matrix is symmetric up to rounding.
         let rows: Vec<Vec<(u32, f64)>> = (0..n)
             .into_par_iter()
             .map(|c| {
-                let mut entries: Vec<(u32, f64)> = Vec::with_capacity(27);
-                let mut add = |col: u32, v: f64| {
-                    if let Some(e) = entries.iter_mut().find(|e| e.0 == col) {
-                        e.1 += v;
-                    } else {
-                        entries.push((col, v));
-                    }
-                };
-                add(c as u32, 0.0);
-                let tc = &tensors[c];
-                for (slot, &nb) in mesh.neighbours[c].iter().enumerate() {
-                    if nb == NO_NEIGHBOUR {
-                        continue;
-                    }
-                    let a = slot / 2;
-                    let s1 = tc[a][a];
-                    let s2 = tensors[nb as usize][a][a];
-                    let face = if s1 + s2 > 0.0 {
-                        2.0 * s1 * s2 / (s1 + s2)
-                    } else {
-                        0.0
-                    };
-                    let k = face * h * scale;
-                    add(c as u32, k);
-                    add(nb, -k);
-                }
-                let base = mesh.ijk[c].map(i64::from);
-                for o in 0..8usize {
-                    let corner = [
-                        base[0] - (o & 1) as i64,
-                        base[1] - ((o >> 1) & 1) as i64,
-                        base[2] - ((o >> 2) & 1) as i64,
-                    ];
-                    let mut present = [None; 8];
-                    for (q, slot) in present.iter_mut().enumerate() {
-                        *slot = lookup([
-                            corner[0] + (q & 1) as i64,
-                            corner[1] + ((q >> 1) & 1) as i64,
-                            corner[2] + ((q >> 2) & 1) as i64,
-                        ]);
-                    }
-                    let count = present.iter().filter(|p| p.is_some()).count();
-                    if count < 2 {
-                        continue;
-                    }
-                    // Missing cells are ghosts copying a mirror partner (no-flux boundary).
-                    let mut src = [0u32; 8];
-                    for q in 0..8 {
-                        src[q] = match present[q] {
-                            Some(id) => id,
-                            None => MIRRORS
-                                .iter()
-                                .find_map(|&m| present[q ^ m])
-                                .unwrap_or(c as u32),
-                        };
-                    }
-                    let mut sigma = [[0.0f64; 3]; 3];
-                    for id in present.iter().flatten() {
-                        for (a, row) in sigma.iter_mut().enumerate() {
-                            for (b, e) in row.iter_mut().enumerate() {
-                                *e += tensors[*id as usize][a][b];
-                            }
-                        }
-                    }
-                    if sigma[0][1] == 0.0 && sigma[0][2] == 0.0 && sigma[1][2] == 0.0 {
-                        continue;
-                    }
-                    // Mean tensor over the present cells times the inside fraction of the
-                    // dual block (count / 8): the two factors of count cancel.
-                    let weight = h / 16.0 * scale / 8.0;
-                    let sign = |q: usize, a: usize| if (q >> a) & 1 == 1 { 1.0 } else { -1.0 };
-                    for q in (0..8).filter(|&q| src[q] == c as u32) {
-                        for p in 0..8 {
-                            let mut v = 0.0;
-                            for a in 0..3 {
-                                for b in 0..3 {
-                                    if a != b {
-                                        v += sigma[a][b] * sign(q, a) * sign(p, b);
-                                    }
-                                }
-                            }
-                            if v != 0.0 {
-                                add(src[p], v * weight);
-                            }
-                        }
-                    }
-                }
-                entries.sort_by_key(|e| e.0);
-                entries
+                let mut row = RowEntries::new(c);
+                face_terms(&mut row, mesh, &tensors, c, h, scale);
+                corner_terms(&mut row, mesh, &tensors, &grid, c, h / 16.0 * scale / 8.0);
+                row.sorted()
             })
             .collect();
+        Ok(Self::from_rows(rows))
+    }
+
+    /// The compressed sparse rows of assembled rows, with the diagonal and the Gershgorin
+    /// bound.
+    fn from_rows(rows: Vec<Vec<(u32, f64)>>) -> Self {
+        let n = rows.len();
         let nnz: usize = rows.iter().map(Vec::len).sum();
         let mut row_start = Vec::with_capacity(n + 1);
         let mut cols = Vec::with_capacity(nnz);
@@ -269,13 +348,13 @@ impl DiffusionOperator {
             lambda_max_per_ms = lambda_max_per_ms.max(abs_sum);
             row_start.push(cols.len() as u32);
         }
-        Ok(Self {
+        Self {
             row_start,
             cols,
             vals,
             diag,
             lambda_max_per_ms,
-        })
+        }
     }
 
     pub fn len(&self) -> usize {
