@@ -111,7 +111,17 @@ fn geometry(a: &Analysis, sc: Scenario, lead: &str, angle: bool) -> String {
 
 /// Every headline number of the paper beside this run's value.
 pub fn comparison(a: &Analysis) -> Vec<ComparisonRow> {
-    let healthy = |s: Scenario| s == Scenario::Healthy;
+    let mut rows = qrs_rows(a);
+    rows.extend(st_rows(a));
+    rows.extend(diagnosis_rows(a));
+    rows.extend(share_rows(a));
+    rows.extend(geometry_rows(a));
+    rows.extend(healthy_qrs_difference_row(a));
+    rows
+}
+
+/// QRS duration, healthy and infarcted, and how often infarction prolongs it.
+fn qrs_rows(a: &Analysis) -> Vec<ComparisonRow> {
     let lead_mean = |sc: Scenario, sex: &str| {
         a.lead_means
             .iter()
@@ -125,40 +135,7 @@ pub fn comparison(a: &Analysis) -> Vec<ComparisonRow> {
             .filter(|r| is_infarct(r.scenario) && r.sex == sex)
             .map(|r| r.anatomies.clone()))
     };
-    let changed = |sex: &str| {
-        sum(a
-            .stemi
-            .iter()
-            .filter(|r| is_ischemia(r.scenario) && r.sex == sex)
-            .map(|r| r.changed_by_position.clone()))
-    };
-    let missed = sum(a
-        .stemi
-        .iter()
-        .filter(|r| is_ischemia(r.scenario))
-        .map(|r| Fraction {
-            count: r.anatomies.total - r.anatomies.count,
-            total: r.anatomies.total,
-        }));
-    let max_vif = a
-        .regressions
-        .iter()
-        .flat_map(|r| r.vif.iter().copied())
-        .filter(|v| v.is_finite())
-        .reduce(f64::max);
-    let qrs_size_shares: Vec<String> = a
-        .regressions
-        .iter()
-        .filter(|r| r.biomarker == Biomarker::QrsDurationMs)
-        .filter_map(|r| {
-            Some(format!(
-                "{} {:.0}%",
-                r.scenario.name(),
-                r.shares_percent.first()?
-            ))
-        })
-        .collect();
-    let mut rows = vec![
+    vec![
         ComparisonRow {
             quantity: "Healthy QRSd, mean over leads, female".into(),
             paper: "71.6 ± 6.8 ms".into(),
@@ -195,32 +172,84 @@ pub fn comparison(a: &Analysis) -> Vec<ComparisonRow> {
             this_run: pct(prolonged("M").as_ref()),
             source: "Results (Figure 4)",
         },
+    ]
+}
+
+/// ST elevation in the leads facing each ischemic zone.
+fn st_rows(a: &Analysis) -> Vec<ComparisonRow> {
+    vec![
         ComparisonRow {
             quantity: "Inferolateral ischemia, ST in V6, female".into(),
             paper: "0.41 ± 0.15 mV".into(),
-            this_run: mv(pooled(a, |s| s == Scenario::IschemiaInferolateral, "F", "V6", Biomarker::StMv)),
+            this_run: mv(pooled(
+                a,
+                |s| s == Scenario::IschemiaInferolateral,
+                "F",
+                "V6",
+                Biomarker::StMv,
+            )),
             source: "Results (Figure 3)",
         },
         ComparisonRow {
             quantity: "Inferolateral ischemia, ST in V6, male".into(),
             paper: "0.49 ± 0.14 mV".into(),
-            this_run: mv(pooled(a, |s| s == Scenario::IschemiaInferolateral, "M", "V6", Biomarker::StMv)),
+            this_run: mv(pooled(
+                a,
+                |s| s == Scenario::IschemiaInferolateral,
+                "M",
+                "V6",
+                Biomarker::StMv,
+            )),
             source: "Results (Figure 3)",
         },
         ComparisonRow {
             quantity: "Anteroseptal ischemia, ST in V4, female".into(),
             paper: "0.185 mV".into(),
-            this_run: mv(pooled(a, |s| s == Scenario::IschemiaAnteroseptal, "F", "V4", Biomarker::StMv)),
+            this_run: mv(pooled(
+                a,
+                |s| s == Scenario::IschemiaAnteroseptal,
+                "F",
+                "V4",
+                Biomarker::StMv,
+            )),
             source: "docs/science.md 7",
         },
         ComparisonRow {
             quantity: "Anteroseptal ischemia, ST in V4, male".into(),
             paper: "0.332 mV".into(),
-            this_run: mv(pooled(a, |s| s == Scenario::IschemiaAnteroseptal, "M", "V4", Biomarker::StMv)),
+            this_run: mv(pooled(
+                a,
+                |s| s == Scenario::IschemiaAnteroseptal,
+                "M",
+                "V4",
+                Biomarker::StMv,
+            )),
             source: "docs/science.md 7",
         },
+    ]
+}
+
+/// How the guideline's diagnosis fares: changed by position alone, and missed.
+fn diagnosis_rows(a: &Analysis) -> Vec<ComparisonRow> {
+    let changed = |sex: &str| {
+        sum(a
+            .stemi
+            .iter()
+            .filter(|r| is_ischemia(r.scenario) && r.sex == sex)
+            .map(|r| r.changed_by_position.clone()))
+    };
+    let missed = sum(a
+        .stemi
+        .iter()
+        .filter(|r| is_ischemia(r.scenario))
+        .map(|r| Fraction {
+            count: r.anatomies.total - r.anatomies.count,
+            total: r.anatomies.total,
+        }));
+    vec![
         ComparisonRow {
-            quantity: "Ischemic subjects whose STEMI diagnosis position alone changes, female".into(),
+            quantity: "Ischemic subjects whose STEMI diagnosis position alone changes, female"
+                .into(),
             paper: "75%".into(),
             this_run: pct(changed("F").as_ref()),
             source: "Discussion (1)",
@@ -237,40 +266,70 @@ pub fn comparison(a: &Analysis) -> Vec<ComparisonRow> {
             this_run: pct(missed.as_ref()),
             source: "Discussion",
         },
-        ComparisonRow {
-            quantity: "Share of the QRSd sex difference from cardiac size".into(),
-            paper: "85-91%".into(),
-            this_run: if qrs_size_shares.is_empty() { "n/a".into() } else { qrs_size_shares.join(", ") },
-            source: "Results (Figure 4B)",
-        },
-        ComparisonRow {
-            quantity: "Share of the ST sex difference from electrode-infarct distance, anteroseptal ischemia".into(),
-            paper: "43%".into(),
-            this_run: share(a, Scenario::IschemiaAnteroseptal, Biomarker::StMv, 1),
-            source: "Results (Figure 6B)",
-        },
-        ComparisonRow {
-            quantity: "Share of the ST sex difference from electrode-infarct distance, inferolateral ischemia".into(),
-            paper: "68%".into(),
-            this_run: share(a, Scenario::IschemiaInferolateral, Biomarker::StMv, 1),
-            source: "Results (Figure 6B)",
-        },
-        ComparisonRow {
-            quantity: "Share of the ST sex difference from the lead-axis angle, anteroseptal / inferolateral ischemia".into(),
-            paper: "19% / 14%".into(),
-            this_run: format!(
-                "{} / {}",
-                share(a, Scenario::IschemiaAnteroseptal, Biomarker::StMv, 2),
-                share(a, Scenario::IschemiaInferolateral, Biomarker::StMv, 2)
-            ),
-            source: "Results (Figure 6B)",
-        },
-        ComparisonRow {
-            quantity: "Largest VIF of the three factors".into(),
-            paper: "1.4".into(),
-            this_run: max_vif.map_or("n/a".into(), |v| format!("{v:.2}")),
-            source: "Supplementary Table 3",
-        },
+    ]
+}
+
+/// The regressions: the shares of the sex differences and the collinearity of the factors.
+fn share_rows(a: &Analysis) -> Vec<ComparisonRow> {
+    let max_vif = a
+        .regressions
+        .iter()
+        .flat_map(|r| r.vif.iter().copied())
+        .filter(|v| v.is_finite())
+        .reduce(f64::max);
+    let qrs_size_shares: Vec<String> = a
+        .regressions
+        .iter()
+        .filter(|r| r.biomarker == Biomarker::QrsDurationMs)
+        .filter_map(|r| {
+            Some(format!(
+                "{} {:.0}%",
+                r.scenario.name(),
+                r.shares_percent.first()?
+            ))
+        })
+        .collect();
+    vec![
+    ComparisonRow {
+        quantity: "Share of the QRSd sex difference from cardiac size".into(),
+        paper: "85-91%".into(),
+        this_run: if qrs_size_shares.is_empty() { "n/a".into() } else { qrs_size_shares.join(", ") },
+        source: "Results (Figure 4B)",
+    },
+    ComparisonRow {
+        quantity: "Share of the ST sex difference from electrode-infarct distance, anteroseptal ischemia".into(),
+        paper: "43%".into(),
+        this_run: share(a, Scenario::IschemiaAnteroseptal, Biomarker::StMv, 1),
+        source: "Results (Figure 6B)",
+    },
+    ComparisonRow {
+        quantity: "Share of the ST sex difference from electrode-infarct distance, inferolateral ischemia".into(),
+        paper: "68%".into(),
+        this_run: share(a, Scenario::IschemiaInferolateral, Biomarker::StMv, 1),
+        source: "Results (Figure 6B)",
+    },
+    ComparisonRow {
+        quantity: "Share of the ST sex difference from the lead-axis angle, anteroseptal / inferolateral ischemia".into(),
+        paper: "19% / 14%".into(),
+        this_run: format!(
+            "{} / {}",
+            share(a, Scenario::IschemiaAnteroseptal, Biomarker::StMv, 2),
+            share(a, Scenario::IschemiaInferolateral, Biomarker::StMv, 2)
+        ),
+        source: "Results (Figure 6B)",
+    },
+    ComparisonRow {
+        quantity: "Largest VIF of the three factors".into(),
+        paper: "1.4".into(),
+        this_run: max_vif.map_or("n/a".into(), |v| format!("{v:.2}")),
+        source: "Supplementary Table 3",
+    },
+    ]
+}
+
+/// Where the electrodes sit relative to the zones (Supplementary Tables 4 and 5).
+fn geometry_rows(a: &Analysis) -> Vec<ComparisonRow> {
+    vec![
         ComparisonRow {
             quantity: "V3 electrode to anteroseptal infarct, cardiac lengths".into(),
             paper: "M 1.5 ± 0.2 / F 1.7 ± 0.4".into(),
@@ -289,16 +348,18 @@ pub fn comparison(a: &Analysis) -> Vec<ComparisonRow> {
             this_run: geometry(a, Scenario::InfarctInferolateral, "V6", false),
             source: "Supplementary Table 4",
         },
-    ];
-    let healthy_f = pooled(a, healthy, "F", "V3", Biomarker::QrsDurationMs);
-    let healthy_m = pooled(a, healthy, "M", "V3", Biomarker::QrsDurationMs);
-    if let (Some(f), Some(m)) = (healthy_f, healthy_m) {
-        rows.push(ComparisonRow {
-            quantity: "Healthy QRSd in V3, female shorter than male by".into(),
-            paper: "up to 11 ± 3% (all stages)".into(),
-            this_run: format!("{:.0}%", 100.0 * (m.mean - f.mean) / m.mean),
-            source: "Results (Figure 4A)",
-        });
-    }
-    rows
+    ]
+}
+
+/// How much shorter the female QRS is in V3, when both sexes were run healthy.
+fn healthy_qrs_difference_row(a: &Analysis) -> Option<ComparisonRow> {
+    let healthy = |s: Scenario| s == Scenario::Healthy;
+    let f = pooled(a, healthy, "F", "V3", Biomarker::QrsDurationMs)?;
+    let m = pooled(a, healthy, "M", "V3", Biomarker::QrsDurationMs)?;
+    Some(ComparisonRow {
+        quantity: "Healthy QRSd in V3, female shorter than male by".into(),
+        paper: "up to 11 ± 3% (all stages)".into(),
+        this_run: format!("{:.0}%", 100.0 * (m.mean - f.mean) / m.mean),
+        source: "Results (Figure 4A)",
+    })
 }

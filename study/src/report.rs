@@ -122,26 +122,65 @@ fn sex_colour(sex: &str) -> &'static str {
     if sex == "F" { FEMALE } else { MALE }
 }
 
+/// A table: its column names and its rows.
+type Table = (Vec<&'static str>, Vec<Vec<String>>);
+
 /// Rows of the tables, shared by the HTML and the CSV files.
 struct Tables {
-    biomarkers: (Vec<&'static str>, Vec<Vec<String>>),
-    stemi: (Vec<&'static str>, Vec<Vec<String>>),
-    prolongation: (Vec<&'static str>, Vec<Vec<String>>),
-    geometry: (Vec<&'static str>, Vec<Vec<String>>),
-    regressions: (Vec<&'static str>, Vec<Vec<String>>),
-    transforms: (Vec<&'static str>, Vec<Vec<String>>),
-    thresholds: (Vec<&'static str>, Vec<Vec<String>>),
-    comparison: (Vec<&'static str>, Vec<Vec<String>>),
-    cohort: (Vec<&'static str>, Vec<Vec<String>>),
+    biomarkers: Table,
+    stemi: Table,
+    prolongation: Table,
+    geometry: Table,
+    regressions: Table,
+    transforms: Table,
+    thresholds: Table,
+    comparison: Table,
+    cohort: Table,
 }
 
 fn tables(a: &Analysis, cmp: &[ComparisonRow]) -> Tables {
-    let stat = |m: Option<MeanSd>| {
-        m.map_or(vec![String::new(); 3], |m| {
-            vec![format!("{}", m.mean), format!("{}", m.sd), m.n.to_string()]
-        })
-    };
-    let biomarkers = a
+    Tables {
+        biomarkers: biomarker_table(a),
+        stemi: stemi_table(a),
+        prolongation: prolongation_table(a),
+        geometry: geometry_table(a),
+        regressions: regression_table(a),
+        transforms: transform_table(a),
+        thresholds: threshold_table(a),
+        comparison: comparison_table(cmp),
+        cohort: cohort_table(a),
+    }
+}
+
+/// Mean, SD and count, or three empty cells.
+fn stat(m: Option<MeanSd>) -> Vec<String> {
+    m.map_or(vec![String::new(); 3], |m| {
+        vec![format!("{}", m.mean), format!("{}", m.sd), m.n.to_string()]
+    })
+}
+
+/// Count and total.
+fn fraction_cells(f: &Fraction) -> Vec<String> {
+    vec![f.count.to_string(), f.total.to_string()]
+}
+
+/// The column names of a [`stat`] triple.
+fn stat_columns(p: &'static str) -> [&'static str; 3] {
+    match p {
+        "qrs" => ["qrs_duration_ms_mean", "qrs_duration_ms_sd", "qrs_n"],
+        "tpte" => ["tpte_ms_mean", "tpte_ms_sd", "tpte_n"],
+        "st" => ["st_mv_mean", "st_mv_sd", "st_n"],
+        "dist" => [
+            "relative_distance_mean",
+            "relative_distance_sd",
+            "relative_distance_n",
+        ],
+        _ => ["angle_deg_mean", "angle_deg_sd", "angle_n"],
+    }
+}
+
+fn biomarker_table(a: &Analysis) -> Table {
+    let rows = a
         .biomarkers
         .iter()
         .map(|r| {
@@ -152,28 +191,58 @@ fn tables(a: &Analysis, cmp: &[ComparisonRow]) -> Tables {
             row
         })
         .collect();
-    let fr = |f: &Fraction| vec![f.count.to_string(), f.total.to_string()];
-    let stemi = a
+    let mut columns = vec!["scenario", "sex", "lead"];
+    for p in ["qrs", "tpte", "st"] {
+        columns.extend(stat_columns(p));
+    }
+    (columns, rows)
+}
+
+fn stemi_table(a: &Analysis) -> Table {
+    let rows = a
         .stemi
         .iter()
         .map(|r| {
             let mut row = vec![r.scenario.name().to_string(), r.sex.clone()];
-            row.extend(fr(&r.at_baseline));
-            row.extend(fr(&r.anatomies));
-            row.extend(fr(&r.changed_by_position));
+            row.extend(fraction_cells(&r.at_baseline));
+            row.extend(fraction_cells(&r.anatomies));
+            row.extend(fraction_cells(&r.changed_by_position));
             row
         })
         .collect();
-    let prolongation = a
+    (
+        vec![
+            "scenario",
+            "sex",
+            "stemi_at_baseline",
+            "subjects",
+            "stemi_anatomies",
+            "anatomies",
+            "changed_by_position",
+            "subjects",
+        ],
+        rows,
+    )
+}
+
+fn prolongation_table(a: &Analysis) -> Table {
+    let rows = a
         .qrs_prolongation
         .iter()
         .map(|r| {
             let mut row = vec![r.scenario.name().to_string(), r.sex.clone()];
-            row.extend(fr(&r.anatomies));
+            row.extend(fraction_cells(&r.anatomies));
             row
         })
         .collect();
-    let geometry = a
+    (
+        vec!["scenario", "sex", "max_qrs_over_100ms", "anatomies"],
+        rows,
+    )
+}
+
+fn geometry_table(a: &Analysis) -> Table {
+    let rows = a
         .geometry
         .iter()
         .map(|r| {
@@ -183,7 +252,15 @@ fn tables(a: &Analysis, cmp: &[ComparisonRow]) -> Tables {
             row
         })
         .collect();
-    let regressions = a
+    let mut columns = vec!["scenario", "sex", "lead"];
+    for p in ["dist", "angle"] {
+        columns.extend(stat_columns(p));
+    }
+    (columns, rows)
+}
+
+fn regression_table(a: &Analysis) -> Table {
+    let rows = a
         .regressions
         .iter()
         .flat_map(|r| {
@@ -204,7 +281,26 @@ fn tables(a: &Analysis, cmp: &[ComparisonRow]) -> Tables {
             })
         })
         .collect();
-    let transforms = a
+    (
+        vec![
+            "scenario",
+            "biomarker",
+            "factor",
+            "coefficient",
+            "vif",
+            "female_minus_male_factor",
+            "contribution",
+            "share_percent",
+            "female_minus_male_biomarker",
+            "r_squared",
+            "n",
+        ],
+        rows,
+    )
+}
+
+fn transform_table(a: &Analysis) -> Table {
+    let rows = a
         .transforms
         .iter()
         .map(|t| {
@@ -218,7 +314,21 @@ fn tables(a: &Analysis, cmp: &[ComparisonRow]) -> Tables {
             ]
         })
         .collect();
-    let thresholds = a
+    (
+        vec![
+            "scenario",
+            "biomarker",
+            "axis",
+            "lead",
+            "effect",
+            "axis_range",
+        ],
+        rows,
+    )
+}
+
+fn threshold_table(a: &Analysis) -> Table {
+    let rows = a
         .thresholds
         .rows
         .iter()
@@ -234,7 +344,22 @@ fn tables(a: &Analysis, cmp: &[ComparisonRow]) -> Tables {
             ]
         })
         .collect();
-    let comparison = cmp
+    (
+        vec![
+            "group",
+            "sex",
+            "anatomies",
+            "guideline_positive",
+            "adjusted_positive",
+            "recovered",
+            "lost",
+        ],
+        rows,
+    )
+}
+
+fn comparison_table(cmp: &[ComparisonRow]) -> Table {
+    let rows = cmp
         .iter()
         .map(|c| {
             vec![
@@ -245,7 +370,11 @@ fn tables(a: &Analysis, cmp: &[ComparisonRow]) -> Tables {
             ]
         })
         .collect();
-    let cohort = a
+    (vec!["quantity", "paper", "this_run", "source"], rows)
+}
+
+fn cohort_table(a: &Analysis) -> Table {
+    let rows = a
         .cohort
         .iter()
         .map(|s| {
@@ -258,98 +387,16 @@ fn tables(a: &Analysis, cmp: &[ComparisonRow]) -> Tables {
             ]
         })
         .collect();
-    let st3 = |p: &'static str| -> [&'static str; 3] {
-        match p {
-            "qrs" => ["qrs_duration_ms_mean", "qrs_duration_ms_sd", "qrs_n"],
-            "tpte" => ["tpte_ms_mean", "tpte_ms_sd", "tpte_n"],
-            "st" => ["st_mv_mean", "st_mv_sd", "st_n"],
-            "dist" => [
-                "relative_distance_mean",
-                "relative_distance_sd",
-                "relative_distance_n",
-            ],
-            _ => ["angle_deg_mean", "angle_deg_sd", "angle_n"],
-        }
-    };
-    let mut bio_h = vec!["scenario", "sex", "lead"];
-    for p in ["qrs", "tpte", "st"] {
-        bio_h.extend(st3(p));
-    }
-    let mut geo_h = vec!["scenario", "sex", "lead"];
-    for p in ["dist", "angle"] {
-        geo_h.extend(st3(p));
-    }
-    Tables {
-        biomarkers: (bio_h, biomarkers),
-        stemi: (
-            vec![
-                "scenario",
-                "sex",
-                "stemi_at_baseline",
-                "subjects",
-                "stemi_anatomies",
-                "anatomies",
-                "changed_by_position",
-                "subjects",
-            ],
-            stemi,
-        ),
-        prolongation: (
-            vec!["scenario", "sex", "max_qrs_over_100ms", "anatomies"],
-            prolongation,
-        ),
-        geometry: (geo_h, geometry),
-        regressions: (
-            vec![
-                "scenario",
-                "biomarker",
-                "factor",
-                "coefficient",
-                "vif",
-                "female_minus_male_factor",
-                "contribution",
-                "share_percent",
-                "female_minus_male_biomarker",
-                "r_squared",
-                "n",
-            ],
-            regressions,
-        ),
-        transforms: (
-            vec![
-                "scenario",
-                "biomarker",
-                "axis",
-                "lead",
-                "effect",
-                "axis_range",
-            ],
-            transforms,
-        ),
-        thresholds: (
-            vec![
-                "group",
-                "sex",
-                "anatomies",
-                "guideline_positive",
-                "adjusted_positive",
-                "recovered",
-                "lost",
-            ],
-            thresholds,
-        ),
-        comparison: (vec!["quantity", "paper", "this_run", "source"], comparison),
-        cohort: (
-            vec![
-                "subject",
-                "subject_id",
-                "sex",
-                "age_years",
-                "myocardial_volume_ml",
-            ],
-            cohort,
-        ),
-    }
+    (
+        vec![
+            "subject",
+            "subject_id",
+            "sex",
+            "age_years",
+            "myocardial_volume_ml",
+        ],
+        rows,
+    )
 }
 
 const STYLE: &str = "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}\
