@@ -480,155 +480,17 @@ impl VtpSurface {
         let root = els.iter().find(|e| e.name == "VTKFile").ok_or_else(|| {
             ParseError::new(file, "start", "no <VTKFile> element (not a VTK XML file)")
         })?;
-        let rerr = |r: String| ParseError::new(file, "element <VTKFile>", r);
-        if root.attr("type") != Some("PolyData") {
-            return Err(rerr(format!(
-                "type `{}` is not PolyData",
-                root.attr("type").unwrap_or("")
-            )));
-        }
-        let little_endian = match root.attr("byte_order").unwrap_or("LittleEndian") {
-            "LittleEndian" => true,
-            "BigEndian" => false,
-            o => return Err(rerr(format!("unknown byte_order `{o}`"))),
-        };
-        let header_u64 = match root.attr("header_type").unwrap_or("UInt32") {
-            "UInt32" => false,
-            "UInt64" => true,
-            o => return Err(rerr(format!("unsupported header_type `{o}`"))),
-        };
-        let zlib = match root.attr("compressor") {
-            None | Some("") => false,
-            Some("vtkZLibDataCompressor") => true,
-            Some(o) => {
-                return Err(rerr(format!(
-                    "unsupported compressor `{o}` (only vtkZLibDataCompressor)"
-                )));
-            }
-        };
-        let pieces: Vec<&Element> = els.iter().filter(|e| e.name == "Piece").collect();
-        if pieces.len() != 1 {
-            return Err(ParseError::new(
-                file,
-                "element <PolyData>",
-                format!("{} pieces; exactly one is supported", pieces.len()),
-            ));
-        }
-        let piece = pieces[0];
-        let count = |k: &str| -> Result<usize, ParseError> {
-            piece.attr(k).unwrap_or("0").trim().parse().map_err(|_| {
-                ParseError::new(file, "element <Piece>", format!("`{k}` is not a count"))
-            })
-        };
-        let n_points = count("NumberOfPoints")?;
-        let n_polys = count("NumberOfPolys")?;
-        if n_points == 0 || n_polys == 0 {
-            return Err(ParseError::new(
-                file,
-                "element <Piece>",
-                "no points or no polygons",
-            ));
-        }
-        if n_points > MAX_ITEMS || n_polys > MAX_ITEMS {
-            return Err(ParseError::new(
-                file,
-                "element <Piece>",
-                format!("{n_points} points / {n_polys} polygons exceed the limit of {MAX_ITEMS}"),
-            ));
-        }
+        let enc = encoding_of(file, root)?;
+        let (n_points, n_polys) = piece_counts(file, &els)?;
         let ctx = Ctx {
             file,
-            enc: Encoding {
-                little_endian,
-                header_u64,
-                zlib,
-            },
+            enc,
             appended,
         };
-        let find = |parent: &str, name: Option<&str>| {
-            els.iter().find(|e| {
-                e.name == "DataArray"
-                    && e.parents.last().map(String::as_str) == Some(parent)
-                    && name.is_none_or(|n| e.attr("Name") == Some(n))
-            })
-        };
-        let missing =
-            |what: &str| ParseError::new(file, "element <Piece>", format!("no {what} array"));
-        let pts_el = find("Points", None).ok_or_else(|| missing("Points"))?;
-        if pts_el.attr("NumberOfComponents").unwrap_or("1").trim() != "3" {
-            return Err(ParseError::new(
-                file,
-                pts_el.label(),
-                "points need NumberOfComponents=\"3\"",
-            ));
-        }
-        let p = ctx.array(pts_el, 3 * n_points)?;
-        let points: Vec<Vec3> = p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        let cls_el =
-            find("PointData", Some("class")).ok_or_else(|| missing("PointData `class`"))?;
-        let class: Vec<u8> = ctx
-            .array(cls_el, n_points)?
-            .into_iter()
-            .enumerate()
-            .map(|(i, v)| {
-                if [1.0, 2.0, 3.0, 4.0].contains(&v) {
-                    Ok(v as u8)
-                } else {
-                    Err(ParseError::new(
-                        file,
-                        cls_el.label(),
-                        format!("point {i} has class {v}, expected 1..4"),
-                    ))
-                }
-            })
-            .collect::<Result<_, _>>()?;
-        let off_el = find("Polys", Some("offsets")).ok_or_else(|| missing("Polys offsets"))?;
-        let offsets = ctx.array(off_el, n_polys)?;
-        let n_conn = offsets.last().copied().unwrap_or(0.0);
-        if n_conn < 0.0 || n_conn.fract() != 0.0 || n_conn > 10.0 * MAX_ITEMS as f64 {
-            return Err(ParseError::new(
-                file,
-                off_el.label(),
-                format!("last offset {n_conn} is not a count"),
-            ));
-        }
-        let con_el =
-            find("Polys", Some("connectivity")).ok_or_else(|| missing("Polys connectivity"))?;
-        let conn = ctx.array(con_el, n_conn as usize)?;
-        let mut triangles = Vec::with_capacity(n_polys);
-        let mut start = 0usize;
-        for (k, &o) in offsets.iter().enumerate() {
-            let end = o as usize;
-            if end < start + 3 || end > conn.len() {
-                return Err(ParseError::new(
-                    file,
-                    off_el.label(),
-                    format!("polygon {k} has offsets {start}..{end}"),
-                ));
-            }
-            let ids: Vec<u32> = conn[start..end]
-                .iter()
-                .map(|&v| {
-                    if v >= 0.0 && (v as usize) < n_points && v.fract() == 0.0 {
-                        Ok(v as u32)
-                    } else {
-                        Err(ParseError::new(
-                            file,
-                            con_el.label(),
-                            format!("polygon {k} refers to point {v} of {n_points}"),
-                        ))
-                    }
-                })
-                .collect::<Result<_, _>>()?;
-            for w in 1..ids.len() - 1 {
-                triangles.push([ids[0], ids[w], ids[w + 1]]);
-            }
-            start = end;
-        }
         Ok(Self {
-            points,
-            class,
-            triangles,
+            points: read_points(&ctx, &els, n_points)?,
+            class: read_class(&ctx, &els, n_points)?,
+            triangles: read_triangles(&ctx, &els, n_points, n_polys)?,
         })
     }
 
@@ -931,6 +793,187 @@ impl VtpSurface {
 
 /// The appended data after `_` and whether it is base64 (else raw).
 type Appended<'a> = (&'a [u8], bool);
+
+/// How the file's arrays are stored: byte order, header width, compression.
+fn encoding_of(file: &str, root: &Element) -> Result<Encoding, ParseError> {
+    let rerr = |r: String| ParseError::new(file, "element <VTKFile>", r);
+    if root.attr("type") != Some("PolyData") {
+        return Err(rerr(format!(
+            "type `{}` is not PolyData",
+            root.attr("type").unwrap_or("")
+        )));
+    }
+    let little_endian = match root.attr("byte_order").unwrap_or("LittleEndian") {
+        "LittleEndian" => true,
+        "BigEndian" => false,
+        o => return Err(rerr(format!("unknown byte_order `{o}`"))),
+    };
+    let header_u64 = match root.attr("header_type").unwrap_or("UInt32") {
+        "UInt32" => false,
+        "UInt64" => true,
+        o => return Err(rerr(format!("unsupported header_type `{o}`"))),
+    };
+    let zlib = match root.attr("compressor") {
+        None | Some("") => false,
+        Some("vtkZLibDataCompressor") => true,
+        Some(o) => {
+            return Err(rerr(format!(
+                "unsupported compressor `{o}` (only vtkZLibDataCompressor)"
+            )));
+        }
+    };
+    Ok(Encoding {
+        little_endian,
+        header_u64,
+        zlib,
+    })
+}
+
+/// The points and polygons of the one `<Piece>`, checked against the limits.
+fn piece_counts(file: &str, els: &[Element]) -> Result<(usize, usize), ParseError> {
+    let pieces: Vec<&Element> = els.iter().filter(|e| e.name == "Piece").collect();
+    if pieces.len() != 1 {
+        return Err(ParseError::new(
+            file,
+            "element <PolyData>",
+            format!("{} pieces; exactly one is supported", pieces.len()),
+        ));
+    }
+    let piece = pieces[0];
+    let count =
+        |k: &str| -> Result<usize, ParseError> {
+            piece.attr(k).unwrap_or("0").trim().parse().map_err(|_| {
+                ParseError::new(file, "element <Piece>", format!("`{k}` is not a count"))
+            })
+        };
+    let n_points = count("NumberOfPoints")?;
+    let n_polys = count("NumberOfPolys")?;
+    if n_points == 0 || n_polys == 0 {
+        return Err(ParseError::new(
+            file,
+            "element <Piece>",
+            "no points or no polygons",
+        ));
+    }
+    if n_points > MAX_ITEMS || n_polys > MAX_ITEMS {
+        return Err(ParseError::new(
+            file,
+            "element <Piece>",
+            format!("{n_points} points / {n_polys} polygons exceed the limit of {MAX_ITEMS}"),
+        ));
+    }
+    Ok((n_points, n_polys))
+}
+
+/// The `<DataArray>` directly inside `parent` (named `name`, when given), or the error that
+/// names what is missing.
+fn data_array<'e>(
+    ctx: &Ctx<'_>,
+    els: &'e [Element],
+    parent: &str,
+    name: Option<&str>,
+    what: &str,
+) -> Result<&'e Element, ParseError> {
+    els.iter()
+        .find(|e| {
+            e.name == "DataArray"
+                && e.parents.last().map(String::as_str) == Some(parent)
+                && name.is_none_or(|n| e.attr("Name") == Some(n))
+        })
+        .ok_or_else(|| ParseError::new(ctx.file, "element <Piece>", format!("no {what} array")))
+}
+
+fn read_points(ctx: &Ctx<'_>, els: &[Element], n_points: usize) -> Result<Vec<Vec3>, ParseError> {
+    let pts_el = data_array(ctx, els, "Points", None, "Points")?;
+    if pts_el.attr("NumberOfComponents").unwrap_or("1").trim() != "3" {
+        return Err(ParseError::new(
+            ctx.file,
+            pts_el.label(),
+            "points need NumberOfComponents=\"3\"",
+        ));
+    }
+    let p = ctx.array(pts_el, 3 * n_points)?;
+    Ok(p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+}
+
+/// The point class (1..4) of every point.
+fn read_class(ctx: &Ctx<'_>, els: &[Element], n_points: usize) -> Result<Vec<u8>, ParseError> {
+    let cls_el = data_array(ctx, els, "PointData", Some("class"), "PointData `class`")?;
+    ctx.array(cls_el, n_points)?
+        .into_iter()
+        .enumerate()
+        .map(|(i, v)| {
+            if [1.0, 2.0, 3.0, 4.0].contains(&v) {
+                Ok(v as u8)
+            } else {
+                Err(ParseError::new(
+                    ctx.file,
+                    cls_el.label(),
+                    format!("point {i} has class {v}, expected 1..4"),
+                ))
+            }
+        })
+        .collect()
+}
+
+/// The polygons, fanned into triangles, every index checked.
+fn read_triangles(
+    ctx: &Ctx<'_>,
+    els: &[Element],
+    n_points: usize,
+    n_polys: usize,
+) -> Result<Vec<[u32; 3]>, ParseError> {
+    let file = ctx.file;
+    let off_el = data_array(ctx, els, "Polys", Some("offsets"), "Polys offsets")?;
+    let offsets = ctx.array(off_el, n_polys)?;
+    let n_conn = offsets.last().copied().unwrap_or(0.0);
+    if n_conn < 0.0 || n_conn.fract() != 0.0 || n_conn > 10.0 * MAX_ITEMS as f64 {
+        return Err(ParseError::new(
+            file,
+            off_el.label(),
+            format!("last offset {n_conn} is not a count"),
+        ));
+    }
+    let con_el = data_array(
+        ctx,
+        els,
+        "Polys",
+        Some("connectivity"),
+        "Polys connectivity",
+    )?;
+    let conn = ctx.array(con_el, n_conn as usize)?;
+    let mut triangles = Vec::with_capacity(n_polys);
+    let mut start = 0usize;
+    for (k, &o) in offsets.iter().enumerate() {
+        let end = o as usize;
+        if end < start + 3 || end > conn.len() {
+            return Err(ParseError::new(
+                file,
+                off_el.label(),
+                format!("polygon {k} has offsets {start}..{end}"),
+            ));
+        }
+        let ids: Vec<u32> = conn[start..end]
+            .iter()
+            .map(|&v| {
+                if v >= 0.0 && (v as usize) < n_points && v.fract() == 0.0 {
+                    Ok(v as u32)
+                } else {
+                    Err(ParseError::new(
+                        file,
+                        con_el.label(),
+                        format!("polygon {k} refers to point {v} of {n_points}"),
+                    ))
+                }
+            })
+            .collect::<Result<_, _>>()?;
+        for w in 1..ids.len() - 1 {
+            triangles.push([ids[0], ids[w], ids[w + 1]]);
+        }
+        start = end;
+    }
+    Ok(triangles)
+}
 
 /// Splits the file into its XML part and the appended data after `_` (if any), with whether
 /// the appended data is base64.
