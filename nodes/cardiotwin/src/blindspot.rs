@@ -408,42 +408,80 @@ impl Field {
     }
 }
 
-/// The unrolled chest (arc length across, height up) coloured by one field; for ST, the
-/// points at or above the cut-point outlined; the standard V1-V6 as labelled circles and every
-/// other placement's V1-V6 as small dots.
-fn svg(map: &BlindspotMap, field: Field) -> String {
-    let px = 2.0;
-    let g = map.options.grid_mm;
-    let (mut lo_x, mut hi_x, mut lo_y, mut hi_y) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for r in &map.points {
-        lo_x = lo_x.min(r.point.arc_mm);
-        hi_x = hi_x.max(r.point.arc_mm);
-        lo_y = lo_y.min(r.point.height_mm);
-        hi_y = hi_y.max(r.point.height_mm);
+/// Where the unrolled chest sits on the picture: its extent, the cell size and the margins.
+struct ChestFrame {
+    /// Pixels per mm.
+    px: f64,
+    /// Grid step, mm.
+    g: f64,
+    lo_x: f64,
+    hi_x: f64,
+    lo_y: f64,
+    hi_y: f64,
+    /// Left and top margins, px.
+    ml: f64,
+    mt: f64,
+    w: f64,
+    h: f64,
+}
+
+impl ChestFrame {
+    fn of(map: &BlindspotMap) -> Self {
+        let px = 2.0;
+        let g = map.options.grid_mm;
+        let (mut lo_x, mut hi_x, mut lo_y, mut hi_y) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for r in &map.points {
+            lo_x = lo_x.min(r.point.arc_mm);
+            hi_x = hi_x.max(r.point.arc_mm);
+            lo_y = lo_y.min(r.point.height_mm);
+            hi_y = hi_y.max(r.point.height_mm);
+        }
+        if map.points.is_empty() {
+            (lo_x, hi_x, lo_y, hi_y) = (-100.0, 100.0, -100.0, 100.0);
+        }
+        let (ml, mt) = (60.0, 80.0);
+        Self {
+            px,
+            g,
+            lo_x,
+            hi_x,
+            lo_y,
+            hi_y,
+            ml,
+            mt,
+            w: (hi_x - lo_x + g) * px + ml + 200.0,
+            h: (hi_y - lo_y + g) * px + mt + 60.0,
+        }
     }
-    if map.points.is_empty() {
-        (lo_x, hi_x, lo_y, hi_y) = (-100.0, 100.0, -100.0, 100.0);
+
+    fn sx(&self, a: f64) -> f64 {
+        self.ml + (a - self.lo_x + self.g / 2.0) * self.px
     }
-    let (ml, mt) = (60.0, 80.0);
-    let w = (hi_x - lo_x + g) * px + ml + 200.0;
-    let h = (hi_y - lo_y + g) * px + mt + 60.0;
-    let sx = |a: f64| ml + (a - lo_x + g / 2.0) * px;
-    let sy = |z: f64| mt + (hi_y - z + g / 2.0) * px;
-    let values: Vec<f64> = map.points.iter().filter_map(|r| field.of(r)).collect();
+
+    fn sy(&self, z: f64) -> f64 {
+        self.mt + (self.hi_y - z + self.g / 2.0) * self.px
+    }
+}
+
+/// The colour scale of a field: ST symmetric about zero, durations about their median.
+fn colour_scale(field: Field, values: &[f64]) -> (f64, f64) {
     let (vmin, vmax) = values
         .iter()
         .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
-    // ST: symmetric about zero; durations: about their median.
-    let (centre, span) = match field {
+    match field {
         Field::St => (0.0, vmin.abs().max(vmax.abs()).max(1e-9)),
         _ => {
-            let mut s = values.clone();
+            let mut s = values.to_vec();
             s.sort_by(f64::total_cmp);
             let mid = s.get(s.len() / 2).copied().unwrap_or(0.0);
             (mid, (vmax - mid).max(mid - vmin).max(1e-9))
         }
-    };
-    let mut o = String::new();
+    }
+}
+
+/// The title lines and the axes' ticks every 50 mm.
+fn svg_header(o: &mut String, map: &BlindspotMap, field: Field, f: &ChestFrame) {
+    let (w, h, ml) = (f.w, f.h, f.ml);
     let _ = writeln!(
         o,
         r##"<svg xmlns="http://www.w3.org/2000/svg" width="{w:.0}" height="{h:.0}" font-family="sans-serif" font-size="12">"##
@@ -472,26 +510,31 @@ fn svg(map: &BlindspotMap, field: Field) -> String {
         o,
         r##"<text x="{ml}" y="58">the chest unrolled: arc length from the midline (the patient's left to the right) and height above V6, mm</text>"##
     );
-    // Ticks every 50 mm.
     let tick = |v: f64| (v / 50.0).ceil() as i64;
-    for k in tick(lo_x)..=((hi_x / 50.0).floor() as i64) {
+    for k in tick(f.lo_x)..=((f.hi_x / 50.0).floor() as i64) {
         let a = k as f64 * 50.0;
         let _ = writeln!(
             o,
             r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" fill="#444">{a:.0}</text>"##,
-            sx(a),
-            sy(lo_y) + g * px / 2.0 + 16.0
+            f.sx(a),
+            f.sy(f.lo_y) + f.g * f.px / 2.0 + 16.0
         );
     }
-    for k in tick(lo_y)..=((hi_y / 50.0).floor() as i64) {
+    for k in tick(f.lo_y)..=((f.hi_y / 50.0).floor() as i64) {
         let z = k as f64 * 50.0;
         let _ = writeln!(
             o,
             r##"<text x="{:.1}" y="{:.1}" text-anchor="end" fill="#444">{z:.0}</text>"##,
             ml - 6.0,
-            sy(z) + 4.0
+            f.sy(z) + 4.0
         );
     }
+}
+
+/// One square per virtual electrode, coloured by the field; elevated ST outlined.
+fn svg_cells(o: &mut String, map: &BlindspotMap, field: Field, f: &ChestFrame, scale: (f64, f64)) {
+    let (centre, span) = scale;
+    let (g, px) = (f.g, f.px);
     for r in &map.points {
         let fill = field
             .of(r)
@@ -506,27 +549,32 @@ fn svg(map: &BlindspotMap, field: Field) -> String {
         let _ = writeln!(
             o,
             r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{fill}"{stroke} shape-rendering="crispEdges"/>"##,
-            sx(r.point.arc_mm) - g * px / 2.0,
-            sy(r.point.height_mm) - g * px / 2.0,
+            f.sx(r.point.arc_mm) - g * px / 2.0,
+            f.sy(r.point.height_mm) - g * px / 2.0,
             g * px + 0.5,
             g * px + 0.5
         );
     }
+}
+
+/// The study placements' V1-V6 (red where they meet the STEMI criteria) and the standard
+/// electrodes, labelled.
+fn svg_electrodes(o: &mut String, map: &BlindspotMap, f: &ChestFrame) {
     for p in map.placements.iter().filter(|p| p.set_name != "baseline") {
         for e in &p.electrodes {
             let colour = if p.st_elevation { "#aa0000" } else { "#555555" };
             let _ = writeln!(
                 o,
                 r##"<circle cx="{:.1}" cy="{:.1}" r="1.6" fill="{colour}" opacity="0.6"><title>{} {}</title></circle>"##,
-                sx(e.arc_mm),
-                sy(e.height_mm),
+                f.sx(e.arc_mm),
+                f.sy(e.height_mm),
                 escape(&p.set_name),
                 e.electrode
             );
         }
     }
     for e in &map.standard {
-        let (x, y) = (sx(e.arc_mm), sy(e.height_mm));
+        let (x, y) = (f.sx(e.arc_mm), f.sy(e.height_mm));
         let _ = writeln!(
             o,
             r##"<circle cx="{x:.1}" cy="{y:.1}" r="5" fill="none" stroke="black" stroke-width="2"/><text x="{:.1}" y="{:.1}" font-weight="bold">{}</text>"##,
@@ -535,8 +583,12 @@ fn svg(map: &BlindspotMap, field: Field) -> String {
             e.electrode
         );
     }
-    // Colour bar.
-    let bx = w - 170.0;
+}
+
+/// The colour bar with its values, and the legend.
+fn svg_colour_bar(o: &mut String, field: Field, f: &ChestFrame, scale: (f64, f64), empty: bool) {
+    let (centre, span) = scale;
+    let (bx, mt) = (f.w - 170.0, f.mt);
     for k in 0..=20 {
         let v = 1.0 - f64::from(k) / 10.0;
         let _ = writeln!(
@@ -546,7 +598,7 @@ fn svg(map: &BlindspotMap, field: Field) -> String {
             diverging(v)
         );
     }
-    if values.is_empty() {
+    if empty {
         let _ = writeln!(
             o,
             r##"<text x="{:.0}" y="{:.1}">not found at any point</text>"##,
@@ -556,7 +608,7 @@ fn svg(map: &BlindspotMap, field: Field) -> String {
     }
     for (k, v) in [(0, 1.0), (10, 0.0), (20, -1.0)]
         .into_iter()
-        .filter(|_| !values.is_empty())
+        .filter(|_| !empty)
     {
         let _ = writeln!(
             o,
@@ -574,6 +626,20 @@ fn svg(map: &BlindspotMap, field: Field) -> String {
         mt + 255.0,
         mt + 270.0
     );
+}
+
+/// The unrolled chest (arc length across, height up) coloured by one field; for ST, the
+/// points at or above the cut-point outlined; the standard V1-V6 as labelled circles and every
+/// other placement's V1-V6 as small dots.
+fn svg(map: &BlindspotMap, field: Field) -> String {
+    let frame = ChestFrame::of(map);
+    let values: Vec<f64> = map.points.iter().filter_map(|r| field.of(r)).collect();
+    let scale = colour_scale(field, &values);
+    let mut o = String::new();
+    svg_header(&mut o, map, field, &frame);
+    svg_cells(&mut o, map, field, &frame, scale);
+    svg_electrodes(&mut o, map, &frame);
+    svg_colour_bar(&mut o, field, &frame, scale, values.is_empty());
     o.push_str("</svg>\n");
     o
 }

@@ -459,7 +459,6 @@ fn bag_path(param: &str, session: &str, rosbag2: bool) -> PathBuf {
     }
 }
 
-/// Records the session until shutdown, then finishes the bag.
 /// What the recorder's parameters ask for, checked.
 struct RecordingPlan {
     want_views: bool,
@@ -666,6 +665,7 @@ fn finish_bag(
     result
 }
 
+/// Records the session until shutdown, then finishes the bag.
 pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     let plan = RecordingPlan::from_params(ctx)?;
     let mut bag = BagWriter::create(&plan.file).map_err(bag_err)?;
