@@ -84,7 +84,7 @@ pub fn param_specs() -> Vec<ParamSpec> {
             "wait_for",
             "ecg",
             AppliesAt::Restart,
-            "comma-separated nodes that must be running before the first frame",
+            "comma-separated nodes that must report running before the first frame (a node waiting for its inputs reports starting: the ecg node runs once its lead fields are built)",
         ),
         ParamSpec::string(
             "backend",
