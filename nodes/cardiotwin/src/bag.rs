@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use cardiotwin_node_recorder::info::BagInfo;
+use cardiotwin_node_recorder::jobs::SweepJobs;
 use cardiotwin_node_recorder::replay::{ReplayOptions, replay};
 use cardiotwin_node_recorder::{repair, rosbag2, scan};
 use cardiotwin_runtime::{
@@ -23,8 +24,9 @@ pub enum BagCommand {
     /// recorded timing (or faster).
     Replay(ReplayArgs),
     /// ECGs and biomarkers to CSV: `--topic ecg` writes one electrode set's twelve leads
-    /// (`t_ms,I,...,V6`, the format `cardiotwin delineate --csv` reads), `--topic diagnosis`
-    /// every set's per-lead measurements and decisions.
+    /// (`t_ms,I,...,V6,job`, the format `cardiotwin delineate --signal simulated --csv` reads),
+    /// `--topic diagnosis` every set's per-lead measurements and decisions; each row names the
+    /// sweep job it belongs to, and `--job` keeps one.
     Export(ExportArgs),
 }
 
@@ -38,6 +40,10 @@ pub struct ExportArgs {
     /// Electrode set id, for --topic ecg (0 is the baseline placement).
     #[arg(long, default_value_t = 0)]
     pub set: u32,
+    /// Only this sweep job's messages (`bag info` lists the jobs); every row names its job
+    /// either way (or the session, in a bag that is no sweep).
+    #[arg(long)]
+    pub job: Option<String>,
     /// The CSV file to write.
     #[arg(long)]
     pub csv: PathBuf,
@@ -132,12 +138,30 @@ pub(crate) fn mcap_file(path: &Path) -> anyhow::Result<PathBuf> {
 
 fn info(a: &InfoArgs) -> anyhow::Result<i32> {
     let file = mcap_file(&a.file)?;
-    let s = scan(&file, &mut cardiotwin_node_recorder::read::NoVisit)?;
+    let mut jobs = SweepJobs::default();
+    let s = scan(&file, &mut jobs)?;
     let info = BagInfo::from_scan(&s);
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&info)?);
+        let mut v = serde_json::to_value(&info)?;
+        if let Some(o) = v.as_object_mut() {
+            o.insert("jobs".into(), serde_json::to_value(&jobs.jobs)?);
+        }
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print!("{}", info.to_text());
+        if !jobs.jobs.is_empty() {
+            println!("sweep jobs: {}", jobs.by_id().len());
+            for w in &jobs.jobs {
+                let took = w
+                    .reported_ns
+                    .map(|r| format!("{:.1} s", r.saturating_sub(w.assigned_ns) as f64 / 1e9))
+                    .unwrap_or_default();
+                println!(
+                    "  {:<40} {:<12} {:<10} {took}",
+                    w.job_id, w.worker, w.outcome
+                );
+            }
+        }
     }
     Ok(0)
 }
@@ -264,14 +288,25 @@ fn replay_cmd(a: &ReplayArgs) -> anyhow::Result<i32> {
 struct Collect {
     ecg: Vec<cardiotwin_msgs::EcgBlock>,
     diagnosis: Vec<cardiotwin_msgs::Diagnosis>,
+    jobs: SweepJobs,
     invalid: usize,
+}
+
+impl Collect {
+    /// The job a message belongs to, or its session in a bag that is no sweep.
+    fn job_of<'a>(&'a self, h: &'a cardiotwin_msgs::Header) -> &'a str {
+        if self.jobs.jobs.is_empty() {
+            return &h.session;
+        }
+        self.jobs.job_of(h).unwrap_or("")
+    }
 }
 
 impl cardiotwin_node_recorder::read::BagVisitor for Collect {
     fn message(
         &mut self,
-        _channel: &cardiotwin_node_recorder::read::ChannelRec,
-        _header: &cardiotwin_node_recorder::read::MessageHeader,
+        channel: &cardiotwin_node_recorder::read::ChannelRec,
+        header: &cardiotwin_node_recorder::read::MessageHeader,
         data: &[u8],
     ) -> Result<(), cardiotwin_node_recorder::BagError> {
         use cardiotwin_msgs::{Diagnosis, EcgBlock, Message};
@@ -289,6 +324,8 @@ impl cardiotwin_node_recorder::read::BagVisitor for Collect {
                 Ok(d) => self.diagnosis.push(d),
                 Err(_) => self.invalid += 1,
             }
+        } else {
+            self.jobs.message(channel, header, data)?;
         }
         Ok(())
     }
@@ -312,12 +349,16 @@ fn export(a: &ExportArgs) -> anyhow::Result<i32> {
             let mut leads: Vec<String> = Vec::new();
             let mut n = 0;
             for b in &c.ecg {
+                let job = c.job_of(&b.header);
+                if a.job.as_deref().is_some_and(|j| j != job) {
+                    continue;
+                }
                 let Some(si) = b.electrode_set_ids.iter().position(|&id| id == a.set) else {
                     continue;
                 };
                 if leads.is_empty() {
                     leads = b.leads.clone();
-                    let _ = writeln!(out, "t_ms,{}", leads.join(","));
+                    let _ = writeln!(out, "t_ms,{},job", leads.join(","));
                 }
                 anyhow::ensure!(
                     b.leads == leads,
@@ -335,15 +376,19 @@ fn export(a: &ExportArgs) -> anyhow::Result<i32> {
                             .unwrap_or(f32::NAN);
                         let _ = write!(line, ",{v}");
                     }
-                    let _ = writeln!(out, "{line}");
+                    let _ = writeln!(out, "{line},{job}");
                     n += 1;
                 }
             }
             anyhow::ensure!(
                 n > 0,
-                "{}: no ECG samples of electrode set {} (the bag has {} EcgBlocks)",
+                "{}: no ECG samples of electrode set {}{} (the bag has {} EcgBlocks)",
                 file.display(),
                 a.set,
+                a.job
+                    .as_deref()
+                    .map(|j| format!(" in job {j:?}"))
+                    .unwrap_or_default(),
                 c.ecg.len()
             );
             n
@@ -351,14 +396,19 @@ fn export(a: &ExportArgs) -> anyhow::Result<i32> {
         "diagnosis" => {
             let _ = writeln!(
                 out,
-                "electrode_set_id,lead,qrs_onset_ms,qrs_offset_ms,qrs_duration_ms,t_peak_ms,t_end_ms,tpte_ms,qt_ms,st_mv,t_amplitude_mv,st_elevation,qrs_prolonged,tpte_prolonged,flags"
+                "job,electrode_set_id,lead,qrs_onset_ms,qrs_offset_ms,qrs_duration_ms,t_peak_ms,t_end_ms,tpte_ms,qt_ms,st_mv,t_amplitude_mv,st_elevation,qrs_prolonged,tpte_prolonged,flags"
             );
             let mut n = 0;
             for d in &c.diagnosis {
+                let job = c.job_of(&d.header);
+                if a.job.as_deref().is_some_and(|j| j != job) {
+                    continue;
+                }
                 for l in &d.leads {
                     let _ = writeln!(
                         out,
-                        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                        job,
                         d.electrode_set_id,
                         l.lead,
                         l.qrs_onset_ms,
@@ -378,7 +428,15 @@ fn export(a: &ExportArgs) -> anyhow::Result<i32> {
                     n += 1;
                 }
             }
-            anyhow::ensure!(n > 0, "{}: no Diagnosis messages recorded", file.display());
+            anyhow::ensure!(
+                n > 0,
+                "{}: no Diagnosis messages recorded{}",
+                file.display(),
+                a.job
+                    .as_deref()
+                    .map(|j| format!(" for job {j:?}"))
+                    .unwrap_or_default()
+            );
             n
         }
         other => anyhow::bail!("--topic {other}: expected ecg or diagnosis"),

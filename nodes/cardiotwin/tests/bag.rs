@@ -890,11 +890,18 @@ fn bag_export_writes_ecg_and_biomarker_csv() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next(),
-        Some("t_ms,I,II,III,aVR,aVL,aVF,V1,V2,V3,V4,V5,V6")
+        Some("t_ms,I,II,III,aVR,aVL,aVF,V1,V2,V3,V4,V5,V6,job")
     );
     let rows: Vec<&str> = lines.collect();
     assert!(rows.len() > 100, "{} samples", rows.len());
-    assert!(rows.iter().all(|l| l.split(',').count() == 13));
+    assert!(rows.iter().all(|l| l.split(',').count() == 14));
+    // No sweep in this session: every row names the session instead of a job.
+    let sessions: std::collections::BTreeSet<&str> =
+        rows.iter().filter_map(|l| l.rsplit(',').next()).collect();
+    assert!(
+        sessions.len() == 1 && sessions.iter().all(|s| s.contains("bagrec")),
+        "{sessions:?}"
+    );
     let o = cardiotwin()
         .arg("delineate")
         .arg("--csv")
@@ -926,7 +933,7 @@ fn bag_export_writes_ecg_and_biomarker_csv() {
         .expect("runs");
     assert!(o.status.success(), "{}", text(&o));
     let csv = std::fs::read_to_string(&diag_csv).expect("csv written");
-    assert!(csv.starts_with("electrode_set_id,lead,qrs_onset_ms"));
+    assert!(csv.starts_with("job,electrode_set_id,lead,qrs_onset_ms"));
     assert_eq!(csv.lines().count(), 1 + 43 * 12, "43 sets x 12 leads");
 
     let o = cardiotwin()

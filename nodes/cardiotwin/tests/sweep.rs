@@ -105,6 +105,56 @@ fn small_sweep_produces_the_table_and_a_rerun_resumes() {
     assert_eq!(info["complete"], true, "{info}");
     assert_eq!(count("sweep"), 8, "{info}");
     assert_eq!(count("diagnosis"), 12, "{info}");
+    // The jobs, from the assignments and reports on the sweep topic, and every exported row
+    // named by the job its worker was running when it published it.
+    let jobs = info["jobs"].as_array().expect("jobs");
+    assert_eq!(jobs.len(), 4, "{info}");
+    assert!(jobs.iter().all(|j| j["outcome"] == "done"), "{info}");
+    let diag_csv = out.join("diagnosis.csv");
+    let o = cardiotwin()
+        .args(["bag", "export", "--topic", "diagnosis", "--csv"])
+        .arg(&diag_csv)
+        .arg(&bag)
+        .output()
+        .expect("bag export");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let text = std::fs::read_to_string(&diag_csv).expect("csv");
+    let by_job: BTreeSet<&str> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').next())
+        .collect();
+    assert_eq!(
+        by_job,
+        BTreeSet::from([
+            "female_healthy",
+            "female_ischemia-anteroseptal",
+            "male_healthy",
+            "male_ischemia-anteroseptal"
+        ]),
+        "{text}"
+    );
+    let o = cardiotwin()
+        .args([
+            "bag",
+            "export",
+            "--topic",
+            "ecg",
+            "--job",
+            "male_healthy",
+            "--csv",
+        ])
+        .arg(&diag_csv)
+        .arg(&bag)
+        .output()
+        .expect("bag export");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let text = std::fs::read_to_string(&diag_csv).expect("csv");
+    assert!(text.lines().count() > 100, "{text}");
+    assert!(
+        text.lines().skip(1).all(|l| l.ends_with(",male_healthy")),
+        "{text}"
+    );
     assert_eq!(outcome["done_now"], 4, "{outcome}");
     assert_eq!(outcome["failed"].as_object().map(|m| m.len()), Some(0));
     assert_complete(&out, 4);

@@ -20,6 +20,7 @@
 pub mod bag;
 pub mod error;
 pub mod info;
+pub mod jobs;
 pub mod read;
 pub mod replay;
 pub mod rosbag2;
