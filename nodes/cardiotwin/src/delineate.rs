@@ -97,22 +97,32 @@ fn lead_map(specs: &[String]) -> anyhow::Result<Vec<(String, String)>> {
 fn recorded_ecg(a: &DelineateArgs) -> anyhow::Result<RecordedEcg> {
     let map = lead_map(&a.leads)?;
     if let Some(path) = &a.csv {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let (ecg, ignored) = cardiotwin_clinical::csv::parse_recorded_csv(&text, &map)
-            .with_context(|| format!("{}", path.display()))?;
-        if !ignored.is_empty() {
-            eprintln!(
-                "warning: {}: columns not read (no --lead names them): {}",
-                path.display(),
-                ignored.join(", ")
-            );
-        }
-        return Ok(ecg);
+        return csv_ecg(path, &map);
     }
     let Some(base) = &a.wfdb else {
         bail!("give --csv FILE or --wfdb RECORD");
     };
+    wfdb_ecg(base, &map)
+}
+
+/// A CSV's leads, picked and renamed by `map` (every column when it is empty).
+fn csv_ecg(path: &Path, map: &[(String, String)]) -> anyhow::Result<RecordedEcg> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let (ecg, ignored) = cardiotwin_clinical::csv::parse_recorded_csv(&text, map)
+        .with_context(|| format!("{}", path.display()))?;
+    if !ignored.is_empty() {
+        eprintln!(
+            "warning: {}: columns not read (no --lead names them): {}",
+            path.display(),
+            ignored.join(", ")
+        );
+    }
+    Ok(ecg)
+}
+
+/// A WFDB record's signals as leads, by their descriptions, picked and renamed by `map`.
+fn wfdb_ecg(base: &Path, map: &[(String, String)]) -> anyhow::Result<RecordedEcg> {
     let r = read_record(base).with_context(|| format!("WFDB record {}", base.display()))?;
     let names: Vec<String> = r
         .header
@@ -127,7 +137,7 @@ fn recorded_ecg(a: &DelineateArgs) -> anyhow::Result<RecordedEcg> {
             }
         })
         .collect();
-    for (_, column) in &map {
+    for (_, column) in map {
         if !names.contains(column) {
             bail!(
                 "--lead: record {} has no signal {column:?} (it has {})",
@@ -424,18 +434,7 @@ pub fn bench(a: &DelineationBenchArgs) -> anyhow::Result<i32> {
     for name in &names {
         bar.set_message(name.clone());
         let base = a.dir.join(name);
-        let args = DelineateArgs {
-            csv: None,
-            wfdb: Some(base.clone()),
-            leads: Vec::new(),
-            signal: SignalKind::Recorded,
-            sex: None,
-            age: None,
-            beat_start_ms: None,
-            beats: BeatsFormat::None,
-            json: false,
-        };
-        let ecg = recorded_ecg(&args)?;
+        let ecg = wfdb_ecg(&base, &[])?;
         let started = std::time::Instant::now();
         let d = delineate_record(&ecg, &cfg).with_context(|| format!("{}", base.display()))?;
         seconds += started.elapsed().as_secs_f64();

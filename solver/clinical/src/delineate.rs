@@ -332,7 +332,7 @@ fn median(values: &[f64]) -> f64 {
 /// Moving average over `[c - h, c + h]` (clipped at the ends); applied twice it is a
 /// triangular low-pass that keeps the waves' timing (it is symmetric) while cutting the
 /// sample-to-sample noise that dominates a second derivative.
-pub(crate) fn box_filter(x: &[f64], h: usize) -> Vec<f64> {
+fn box_filter(x: &[f64], h: usize) -> Vec<f64> {
     let n = x.len();
     let mut prefix = Vec::with_capacity(n + 1);
     prefix.push(0.0);
@@ -348,6 +348,11 @@ pub(crate) fn box_filter(x: &[f64], h: usize) -> Vec<f64> {
             (prefix[hi] - prefix[lo]) / (hi - lo) as f64
         })
         .collect()
+}
+
+/// [`box_filter`] applied twice: a triangular low-pass.
+pub(crate) fn smooth(x: &[f64], h: usize) -> Vec<f64> {
+    box_filter(&box_filter(x, h), h)
 }
 
 /// Removes the straight line through the medians of the first and last 10 ms, so baseline
@@ -383,12 +388,11 @@ impl BeatSignal {
     fn new(beat: &[f64], config: &DelineationConfig) -> Self {
         let noise_aware = config.mode == ThresholdMode::NoiseAware;
         let x: Vec<f64> = if noise_aware {
-            let mut y = detrend(beat);
-            let h = config.smoothing_half_width_ms;
-            if h > 0 {
-                y = box_filter(&box_filter(&y, h), h);
+            let y = detrend(beat);
+            match config.smoothing_half_width_ms {
+                0 => y,
+                h => smooth(&y, h),
             }
-            y
         } else {
             beat.to_vec()
         };

@@ -23,7 +23,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::delineate::{DelineationConfig, Flag, LeadDelineation, box_filter, delineate_beat};
+use crate::delineate::{DelineationConfig, Flag, LeadDelineation, delineate_beat, smooth};
 use crate::error::ClinicalError;
 use crate::resample::resample_to_1khz;
 
@@ -426,11 +426,6 @@ struct PWave {
     snr: f64,
 }
 
-/// Box filter over +-h, applied twice (a triangular low-pass).
-fn smooth(x: &[f64], h: usize) -> Vec<f64> {
-    box_filter(&box_filter(x, h), h)
-}
-
 /// The P wave of `x` (1 kHz) in `from..to` (`to` the QRS onset), if one clears the noise.
 fn find_p_wave(x: &[f64], from: usize, to: usize, cfg: &RecordConfig) -> Option<PWave> {
     if to <= from + 60 || to > x.len() {
@@ -446,10 +441,9 @@ fn find_p_wave(x: &[f64], from: usize, to: usize, cfg: &RecordConfig) -> Option<
         .collect();
     // Noise: the spread of what the low-pass removed, over the raw segment.
     let raw = &x[from..to];
-    let hf: Vec<f64> = raw.iter().zip(&seg).map(|(r, s)| (r - s).abs()).collect();
-    let mut hf_sorted = hf.clone();
-    hf_sorted.sort_by(f64::total_cmp);
-    let noise = hf_sorted[hf_sorted.len() / 2] * 1.4826;
+    let mut hf: Vec<f64> = raw.iter().zip(&seg).map(|(r, s)| (r - s).abs()).collect();
+    hf.sort_by(f64::total_cmp);
+    let noise = hf[hf.len() / 2] * 1.4826;
     // Not in the 15 ms at either end, where the baseline line is anchored.
     let inner = 15..m.saturating_sub(15);
     let peak = inner
@@ -686,16 +680,17 @@ fn r_peak_in(x: &[f64], r: usize) -> usize {
 
 /// One lead's delineation of a beat window that starts at `start_ms` of the record.
 fn fiducials_of(d: &LeadDelineation, start_ms: f64) -> Fiducials {
-    let at = |t: Option<f64>| t.map(|v| v + start_ms);
-    Fiducials {
-        qrs_onset_ms: at(d.qrs_onset_ms),
-        qrs_offset_ms: at(d.qrs_offset_ms),
-        t_peak_ms: at(d.t_peak_ms),
-        t_end_ms: at(d.t_end_ms),
+    let mut f = Fiducials {
+        qrs_onset_ms: d.qrs_onset_ms,
+        qrs_offset_ms: d.qrs_offset_ms,
+        t_peak_ms: d.t_peak_ms,
+        t_end_ms: d.t_end_ms,
         st_mv: d.st_mv,
         t_amplitude_mv: d.t_amplitude_mv,
         ..Fiducials::default()
-    }
+    };
+    shift_fiducials(&mut f, start_ms);
+    f
 }
 
 /// The leads of one beat fused into one set of fiducials: each time the median over the leads
