@@ -230,7 +230,98 @@ fn demo_runs_the_study_pipeline_end_to_end() {
     assert_eq!(count("sweep"), 8, "four jobs and four results: {info}");
     assert_eq!(count("diagnosis"), 4 * 43, "{info}");
     assert!(count("ecg") >= 4, "{info}");
+    demo_bag_shows_every_heart(&repo_root().join("bags/demo.mcap"));
     demo_ecgs_are_clinical(&repo_root().join("bags/demo-sweep/jobs"));
+}
+
+/// Reads the demo's bag with Python's mcap + mcap-ros2-support only (CDR decoded from the
+/// schemas in the file): every message decodes, and each message of a worker is put in the
+/// job that worker was running when it published it (the sweep topic's assignments and
+/// reports, by the publishers' clocks), with nothing from cardiotwin.
+const PY_DEMO_BAG: &str = r#"
+import json, sys
+from collections import defaultdict
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+windows, heart, views, decoded = [], [], defaultdict(int), 0
+with open(sys.argv[1], "rb") as f:
+    reader, cdr, decoders = make_reader(f), DecoderFactory(), {}
+    for schema, channel, message in reader.iter_messages():
+        decoded += 1
+        if channel.message_encoding == "json":
+            json.loads(message.data)
+            views[channel.topic] += 1
+            continue
+        if schema.id not in decoders:
+            decoders[schema.id] = cdr.decoder_for("cdr", schema)
+        m = decoders[schema.id](message.data)
+        h = m.header
+        if channel.topic == "/cardiotwin/sweep":
+            spec = json.loads(m.spec_json)
+            if m.action == "job":
+                windows.append({"job": spec["job"]["id"], "worker": spec["worker"],
+                                "from": h.wall_time_ns, "to": None})
+            elif m.action == "result":
+                for w in reversed(windows):
+                    if w["job"] == spec["job_id"] and w["worker"] == spec["worker"] and w["to"] is None:
+                        w["to"] = h.wall_time_ns
+                        break
+        elif channel.topic in ("/cardiotwin/anatomy", "/cardiotwin/electrodes",
+                               "/cardiotwin/activation", "/cardiotwin/vm"):
+            n = len(m.ijk) // 3 if channel.topic == "/cardiotwin/anatomy" else None
+            heart.append((channel.topic, h.source_node, h.wall_time_ns, n))
+jobs = defaultdict(lambda: defaultdict(int))
+cells = {}
+for topic, source, t, n in heart:
+    owner = [w for w in windows if w["worker"] == source and w["from"] <= t
+             and (w["to"] is None or t <= w["to"])]
+    job = owner[-1]["job"] if owner else "none"
+    jobs[job][topic.rsplit("/", 1)[1]] += 1
+    if n is not None:
+        cells[job] = n
+print(json.dumps({"decoded": decoded, "jobs": jobs, "cells": cells, "views": views}))
+"#;
+
+/// Issue 25: every job's heart reached the recorder, tagged with its job, and decodes.
+fn demo_bag_shows_every_heart(bag: &std::path::Path) {
+    let Some(mut py) = common::python_with_bag_readers() else {
+        return;
+    };
+    let o = py
+        .args(["-c", PY_DEMO_BAG])
+        .arg(bag)
+        .output()
+        .expect("python runs");
+    assert!(o.status.success(), "python mcap: {}", stderr_of(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON from python");
+    let jobs = &v["jobs"];
+    assert!(jobs.get("none").is_none(), "heart messages of no job: {v}");
+    for job in [
+        "female_healthy",
+        "female_ischemia-anteroseptal",
+        "male_healthy",
+        "male_ischemia-anteroseptal",
+    ] {
+        let j = &jobs[job];
+        for (topic, n) in [("anatomy", 1), ("electrodes", 1), ("activation", 1)] {
+            assert_eq!(j[topic], n, "{job} {topic}: {v}");
+        }
+        // A frame every 20 ms of the 450 ms beat, and the last one.
+        assert_eq!(j["vm"], 24, "{job} vm frames: {v}");
+    }
+    assert_ne!(
+        v["cells"]["female_healthy"], v["cells"]["male_healthy"],
+        "{v}"
+    );
+    assert!(
+        v["views"]["/cardiotwin/heart"].as_u64() >= Some(4 * 24),
+        "{v}"
+    );
+    assert!(
+        v["views"]["/cardiotwin/electrodes_scene"].as_u64() >= Some(4),
+        "{v}"
+    );
 }
 
 /// The demo's ECGs against clinical and published values (issue 21; docs/science.md 4 and 7):

@@ -177,38 +177,13 @@ impl FoxClient {
     }
 }
 
-/// Every `/cardiotwin/...` topic a Foxglove layout names (message paths cut at the field).
-fn collect_topics(v: &Value, out: &mut Vec<String>) {
-    match v {
-        Value::String(s) if s.starts_with("/cardiotwin/") => {
-            let topic = s.split('.').next().unwrap_or(s).to_string();
-            if !out.contains(&topic) {
-                out.push(topic);
-            }
-        }
-        Value::Array(a) => a.iter().for_each(|x| collect_topics(x, out)),
-        Value::Object(o) => o.iter().for_each(|(k, x)| {
-            collect_topics(&Value::String(k.clone()), out);
-            collect_topics(x, out);
-        }),
-        _ => {}
-    }
-}
-
-fn param<'a>(params: &'a [Value], name: &str) -> Option<&'a Value> {
-    params
-        .iter()
-        .find(|p| p["name"] == name)
-        .map(|p| &p["value"])
-}
-
-#[test]
-fn foxglove_client_sees_the_running_twin_and_edits_a_parameter() {
-    let session = format!("live{}", std::process::id());
-    let port = free_port();
-    let file = common::write_temp(
+/// A small pipeline (a 4 mm female heart, Mitchell-Schaeffer cells, two beats) whose solver
+/// waits for the live view and for the test's own node `tester`, so a viewer can subscribe
+/// and edit a parameter before the run starts.
+fn pipeline_launch(session: &str) -> std::path::PathBuf {
+    common::write_temp(
         "liveview",
-        "live.toml",
+        &format!("{session}.toml"),
         &format!(
             r#"[session]
 name = "{session}"
@@ -247,7 +222,39 @@ kind = "diagnosis"
 role = "task"
 "#
         ),
-    );
+    )
+}
+
+/// Every `/cardiotwin/...` topic a Foxglove layout names (message paths cut at the field).
+fn collect_topics(v: &Value, out: &mut Vec<String>) {
+    match v {
+        Value::String(s) if s.starts_with("/cardiotwin/") => {
+            let topic = s.split('.').next().unwrap_or(s).to_string();
+            if !out.contains(&topic) {
+                out.push(topic);
+            }
+        }
+        Value::Array(a) => a.iter().for_each(|x| collect_topics(x, out)),
+        Value::Object(o) => o.iter().for_each(|(k, x)| {
+            collect_topics(&Value::String(k.clone()), out);
+            collect_topics(x, out);
+        }),
+        _ => {}
+    }
+}
+
+fn param<'a>(params: &'a [Value], name: &str) -> Option<&'a Value> {
+    params
+        .iter()
+        .find(|p| p["name"] == name)
+        .map(|p| &p["value"])
+}
+
+#[test]
+fn foxglove_client_sees_the_running_twin_and_edits_a_parameter() {
+    let session = format!("live{}", std::process::id());
+    let port = free_port();
+    let file = pipeline_launch(&session);
     let mut launcher = cardiotwin()
         .arg("launch")
         .arg(&file)
@@ -346,18 +353,12 @@ role = "task"
     fox.subscribe(5, "/cardiotwin/ecg");
     fox.subscribe(6, &second_set);
 
-    // The parameters panel: every node's parameters as <node>.<param>.
-    let mut all = Vec::new();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while param(&all, "solver.conductivity_scale").is_none()
-        || param(&all, "anatomy.subject").is_none()
-    {
-        assert!(Instant::now() < deadline, "parameters: {all:?}");
-        fox.send(&json!({"op": "getParameters", "parameterNames": [], "id": "get"}));
-        all = fox
-            .parameter_values("get", Duration::from_secs(2))
-            .unwrap_or_default();
-    }
+    // The parameters panel: every node's parameters as <node>.<param>, in the answer to the
+    // first request (the live view holds it until it has heard from every node).
+    fox.send(&json!({"op": "getParameters", "parameterNames": [], "id": "get"}));
+    let all = fox
+        .parameter_values("get", Duration::from_secs(15))
+        .expect("an answer to getParameters");
     assert_eq!(param(&all, "solver.conductivity_scale"), Some(&json!(1.0)));
     assert_eq!(param(&all, "anatomy.subject"), Some(&json!("female")));
 
@@ -685,4 +686,172 @@ fn a_bad_live_view_address_is_named() {
         "{}",
         stderr_of(&out)
     );
+}
+
+/// Foxglove's own client, `@foxglove/ws-protocol` from npm (installed by `.ci/run` from
+/// nodes/liveview/tests/ws-protocol/package-lock.json), offering only the classic
+/// `foxglove.websocket.v1` as Lichtblick and older Foxglove Studio releases do: it asks for
+/// the parameters the moment it connects and gets every node's, sets one (the node
+/// acknowledges it), and receives heart clouds, ECG samples and diagnoses. Without Node.js or
+/// the package it skips, saying why; CARDIOTWIN_REQUIRE_FOXGLOVE_CLIENT turns that into a
+/// failure.
+#[test]
+fn foxglove_own_client_on_the_classic_protocol_watches_and_edits() {
+    let dir = common::repo_root().join("nodes/liveview/tests/ws-protocol");
+    let required = std::env::var_os("CARDIOTWIN_REQUIRE_FOXGLOVE_CLIENT").is_some();
+    let node_ok = std::process::Command::new("node")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    let installed = dir
+        .join("node_modules/@foxglove/ws-protocol/package.json")
+        .exists();
+    if !node_ok || !installed {
+        let why = if node_ok {
+            "@foxglove/ws-protocol is not installed (npm ci --prefix nodes/liveview/tests/ws-protocol)"
+        } else {
+            "Node.js is not installed"
+        };
+        assert!(
+            !required,
+            "CARDIOTWIN_REQUIRE_FOXGLOVE_CLIENT is set but {why}"
+        );
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let session = format!("livev1{}", std::process::id());
+    let port = free_port();
+    let file = pipeline_launch(&session);
+    let mut launcher = cardiotwin()
+        .arg("launch")
+        .arg(&file)
+        .arg("--live-view")
+        .arg(format!("127.0.0.1:{port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launch");
+    let launch_log = launcher.stderr.take().map(|mut e| {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = std::io::Read::read_to_string(&mut e, &mut s);
+            s
+        })
+    });
+    // Connect the moment the port opens, so the first request comes before the live view
+    // has heard from every node.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "no live view on port {port}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut client = std::process::Command::new("node")
+        .arg(dir.join("client.mjs"))
+        .arg(format!("ws://127.0.0.1:{port}"))
+        .arg("180")
+        .current_dir(&dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("node runs the client");
+    let (tx, events) = std::sync::mpsc::channel::<Value>();
+    let stdout = client.stdout.take().expect("client stdout");
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                let _ = tx.send(v);
+            }
+        }
+    });
+    let mut seen: Vec<Value> = Vec::new();
+    let mut wait_for = |event: &str, within: Duration| -> Value {
+        let until = Instant::now() + within;
+        loop {
+            if let Some(v) = seen.iter().find(|v| v["event"] == event) {
+                return v.clone();
+            }
+            let left = until.saturating_duration_since(Instant::now());
+            match events.recv_timeout(left) {
+                Ok(v) => {
+                    assert!(
+                        !matches!(v["event"].as_str(), Some("timeout" | "closed")),
+                        "the client gave up waiting for {event}: {v} after {seen:?}"
+                    );
+                    seen.push(v);
+                }
+                Err(_) => panic!("no {event} from the client within {within:?}: {seen:?}"),
+            }
+        }
+    };
+    let open = wait_for("open", Duration::from_secs(30));
+    assert_eq!(open["protocol"], "foxglove.websocket.v1", "{open}");
+    let params = wait_for("parameters", Duration::from_secs(30));
+    for node in [
+        "anatomy",
+        "diagnosis",
+        "ecg",
+        "electrodes",
+        "liveview",
+        "solver",
+    ] {
+        assert!(
+            params["nodes"]
+                .as_array()
+                .is_some_and(|n| n.iter().any(|x| x == node)),
+            "{node} missing from the first answer: {params}"
+        );
+    }
+    assert_eq!(params["conductivity_scale"], 1.0, "{params}");
+    assert_eq!(params["subject"], "female", "{params}");
+    let set = wait_for("set", Duration::from_secs(30));
+    assert_eq!(set["conductivity_scale"], 1.5, "{set}");
+    // The node itself holds the new value.
+    let held = cardiotwin()
+        .args([
+            "param",
+            "get",
+            "solver",
+            "conductivity_scale",
+            "--session",
+            &session,
+        ])
+        .output()
+        .expect("param get");
+    assert_eq!(
+        String::from_utf8_lossy(&held.stdout).trim(),
+        "1.5",
+        "{}",
+        stderr_of(&held)
+    );
+    wait_for("subscribed", Duration::from_secs(30));
+
+    // The run starts once the test's node appears.
+    let tester = common::tester_node(&session, "tester");
+    let done = wait_for("done", Duration::from_secs(180));
+    drop(tester);
+    let got = &done["got"];
+    assert!(got["heart"].as_u64() >= Some(2), "{done}");
+    assert!(got["heartPoints"].as_u64() >= Some(500), "{done}");
+    assert!(got["ecg"].as_u64() >= Some(100), "{done}");
+    assert_eq!(got["ecgLeads"].as_array().map(Vec::len), Some(12), "{done}");
+    assert!(
+        got["diagnosisLine"]
+            .as_str()
+            .is_some_and(|m| m.contains("beat")),
+        "{done}"
+    );
+    assert!(
+        done["statuses"].as_array().is_some_and(|s| s
+            .iter()
+            .any(|m| m.as_str().is_some_and(|m| m.contains("accepted")))),
+        "the node's acknowledgement: {done}"
+    );
+    let _ = client.wait();
+    let status = launcher.wait().expect("launcher");
+    let err = launch_log.and_then(|h| h.join().ok()).unwrap_or_default();
+    assert!(status.success(), "{err}");
 }

@@ -244,7 +244,7 @@ impl JobWatch for Collect {
     }
 
     /// Every frame: the map is drawn from the whole beat's V.
-    fn wants_frame(&mut self, _final_frame: bool) -> bool {
+    fn wants_frame(&mut self, _t_ms: f64, _final_frame: bool) -> bool {
         true
     }
 

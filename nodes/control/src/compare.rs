@@ -25,7 +25,7 @@ pub struct RunRecord {
 struct KeepActivation(Option<ActivationMap>);
 
 impl JobWatch for KeepActivation {
-    fn wants_frame(&mut self, _final_frame: bool) -> bool {
+    fn wants_frame(&mut self, _t_ms: f64, _final_frame: bool) -> bool {
         false
     }
     fn activation(&mut self, map: &ActivationMap) {

@@ -198,14 +198,14 @@ pub trait JobWatch {
     fn anatomy(&mut self, _anatomy: &Anatomy, _sets: &ElectrodeSets) {}
     /// Whether it takes this frame's V: on a GPU backend V stays on the device otherwise.
     /// No default, so that a watch that needs every frame cannot lose them by omission.
-    fn wants_frame(&mut self, final_frame: bool) -> bool;
+    fn wants_frame(&mut self, t_ms: f64, final_frame: bool) -> bool;
     /// A frame it asked for with [`JobWatch::wants_frame`].
     fn frame(&mut self, _t_ms: f64, _beat: u32, _final_frame: bool, _vm_mv: &[f32]) {}
     fn activation(&mut self, _map: &ActivationMap) {}
 }
 
 impl JobWatch for () {
-    fn wants_frame(&mut self, _final_frame: bool) -> bool {
+    fn wants_frame(&mut self, _t_ms: f64, _final_frame: bool) -> bool {
         false
     }
 }
@@ -297,7 +297,7 @@ fn simulate(
         }
         let t = k as f64 * run.interval_ms;
         run.sim.advance_to(t).map_err(failed(job))?;
-        let watched = watch.wants_frame(k == frames);
+        let watched = watch.wants_frame(t, k == frames);
         if watched {
             run.sim.write_vm_mv(&mut vm).map_err(failed(job))?;
             watch.frame(t, run.beat_at(t), k == frames, &vm);

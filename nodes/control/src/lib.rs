@@ -148,16 +148,29 @@ pub fn worker_param_specs() -> Vec<ParamSpec> {
             AppliesAt::NextStep,
             "stream the running job's heart for a live view: its anatomy, electrodes, activation map and at most this many Vm frames a second (0: off)",
         ),
+        ParamSpec::f64(
+            "vm_stride_ms",
+            0.0,
+            "ms",
+            (Some(0.0), Some(10000.0)),
+            AppliesAt::NextStep,
+            "stream the running job's heart for a recorder: its anatomy, electrodes, activation map and a Vm frame every this many simulated ms, whatever the machine's speed (0: off; with live_view_hz, a frame due by either goes out)",
+        ),
     ]
 }
 
 /// A worker's [`JobWatch`]: publishes the running job's heart on the session's anatomy,
-/// electrodes, vm and activation topics, so a live view follows it. A publisher that cannot
+/// electrodes, vm and activation topics, so a live view follows it and a recorder keeps every
+/// job's heart (a bag's job windows tag each message with its job). A publisher that cannot
 /// open (iceoryx2 allows two publishers of a large topic) turns streaming off with a warning;
 /// the job itself never fails for it.
 struct LiveStream {
-    interval: Duration,
+    /// Wall-clock interval between frames (a live view), if any.
+    interval: Option<Duration>,
     last_frame: Option<Instant>,
+    /// Simulated-time stride between frames (a recorder), ms, if any.
+    stride_ms: Option<f64>,
+    next_frame_ms: f64,
     anatomy: Publisher<Anatomy>,
     electrodes: Publisher<ElectrodeSets>,
     vm: Publisher<VmFrame>,
@@ -166,12 +179,19 @@ struct LiveStream {
 }
 
 impl LiveStream {
-    /// The publishers for one job, or `None` (with a warning) when they cannot open.
-    fn open(bus: &cardiotwin_runtime::Bus, hz: f64) -> Option<Self> {
+    /// The publishers for one job (`hz` and `stride_ms` as the worker's `live_view_hz` and
+    /// `vm_stride_ms`: 0 is off), or `None`, with a warning when they cannot open, and
+    /// silently when both are off.
+    fn open(bus: &cardiotwin_runtime::Bus, hz: f64, stride_ms: f64) -> Option<Self> {
+        if hz <= 0.0 && stride_ms <= 0.0 {
+            return None;
+        }
         let open = || -> Result<Self, BusError> {
             Ok(Self {
-                interval: Duration::from_secs_f64(1.0 / hz.max(0.01)),
+                interval: (hz > 0.0).then(|| Duration::from_secs_f64(1.0 / hz)),
                 last_frame: None,
+                stride_ms: (stride_ms > 0.0).then_some(stride_ms),
+                next_frame_ms: 0.0,
                 anatomy: bus.publisher()?,
                 electrodes: bus.publisher()?,
                 vm: bus.publisher()?,
@@ -204,13 +224,22 @@ impl JobWatch for LiveStream {
         }
     }
 
-    fn wants_frame(&mut self, final_frame: bool) -> bool {
-        let due = self.last_frame.is_none_or(|t| t.elapsed() >= self.interval);
-        !self.off && (due || final_frame)
+    fn wants_frame(&mut self, t_ms: f64, final_frame: bool) -> bool {
+        let wall_due = self
+            .interval
+            .is_some_and(|i| self.last_frame.is_none_or(|t| t.elapsed() >= i));
+        // A little slack: frame times are multiples of the solver's interval, not the stride.
+        let sim_due = self.stride_ms.is_some() && t_ms >= self.next_frame_ms - 1e-6;
+        !self.off && (wall_due || sim_due || final_frame)
     }
 
     fn frame(&mut self, t_ms: f64, beat: u32, final_frame: bool, vm_mv: &[f32]) {
         self.last_frame = Some(Instant::now());
+        if let Some(stride) = self.stride_ms {
+            while self.next_frame_ms <= t_ms + 1e-6 {
+                self.next_frame_ms += stride;
+            }
+        }
         let r = self
             .vm
             .publish_vm_with(t_ms, beat, final_frame, vm_mv.len(), &mut |out| {
@@ -822,8 +851,11 @@ pub fn run_worker(ctx: &mut NodeContext) -> Result<(), NodeError> {
                 ..NodeProgress::default()
             },
         )?;
-        let hz = ctx.params.f64("live_view_hz");
-        let live = (hz > 0.0).then(|| LiveStream::open(&ctx.bus, hz)).flatten();
+        let live = LiveStream::open(
+            &ctx.bus,
+            ctx.params.f64("live_view_hz"),
+            ctx.params.f64("vm_stride_ms"),
+        );
         let (job_ref, name_ref, cancel_ref, progress_ref) = (&job, &name, &cancel, &progress);
         let outcome = std::thread::scope(|scope| -> Result<_, NodeError> {
             let handle = scope.spawn(move || match live {

@@ -14,8 +14,14 @@
 //!   `cardiotwin param set` takes, so the node validates it and a refusal reaches the panel
 //!   as an error with the node's reason.
 //!
-//! A viewer that connects late gets the last heart, electrodes and latched topics at once.
-//! The server listens on 127.0.0.1 unless the `address` parameter says otherwise.
+//! A viewer that connects late gets the last heart, electrodes and latched topics at once,
+//! and a parameter request sent the moment it connects is answered with every node's
+//! parameters (held until the live view has heard from each node). Clients offering either
+//! name of the protocol, `foxglove.sdk.v1` or the classic `foxglove.websocket.v1`
+//! ([`front_door`]), are served on one port, which listens on 127.0.0.1 unless the `address`
+//! parameter says otherwise.
+
+pub mod front_door;
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -147,10 +153,39 @@ struct SetRequest {
     responder: SetParametersResponder,
 }
 
-/// Answers the Parameters panel from the declarations, and queues edits (it must not block).
+/// A parameter request that came before the live view had heard from every node.
+struct GetRequest {
+    names: Vec<String>,
+    responder: GetParametersResponder,
+    /// Answered with what is known by then, whatever else is missing.
+    deadline: Instant,
+}
+
+/// What a viewer asked of the parameters; answered by the thread that talks to the nodes.
+enum ParamRequest {
+    Get(GetRequest),
+    Set(SetRequest),
+}
+
+/// How long a parameter request waits for the nodes the live view has not heard from yet.
+const GET_PATIENCE: Duration = Duration::from_secs(10);
+
+/// Answers the Parameters panel from the declarations, and queues edits and early requests
+/// (it must not block).
 struct Parameters {
     declared: Declared,
-    edits: Sender<SetRequest>,
+    /// Set once every node the live view has seen has declared its parameters.
+    complete: Arc<AtomicBool>,
+    edits: Sender<ParamRequest>,
+}
+
+/// Every declared parameter, or those of `names`.
+fn parameters_named(declared: &Declared, names: &[String]) -> Vec<Parameter> {
+    lock(declared)
+        .iter()
+        .flat_map(|(node, p)| p.params.iter().map(|d| to_foxglove(node, d)))
+        .filter(|p| names.is_empty() || names.contains(&p.name))
+        .collect()
 }
 
 impl ParameterHandler for Parameters {
@@ -161,12 +196,21 @@ impl ParameterHandler for Parameters {
         _request_id: Option<String>,
         responder: GetParametersResponder,
     ) {
-        let all: Vec<Parameter> = lock(&self.declared)
-            .iter()
-            .flat_map(|(node, p)| p.params.iter().map(|d| to_foxglove(node, d)))
-            .filter(|p| names.is_empty() || names.contains(&p.name))
-            .collect();
-        responder.respond(all);
+        if self.complete.load(Ordering::SeqCst) {
+            responder.respond(parameters_named(&self.declared, &names));
+            return;
+        }
+        let early = GetRequest {
+            names,
+            responder,
+            deadline: Instant::now() + GET_PATIENCE,
+        };
+        if let Err(e) = self.edits.send(ParamRequest::Get(early))
+            && let ParamRequest::Get(r) = e.into_inner()
+        {
+            r.responder
+                .respond(parameters_named(&self.declared, &r.names));
+        }
     }
 
     fn set(
@@ -176,12 +220,14 @@ impl ParameterHandler for Parameters {
         _request_id: Option<String>,
         responder: SetParametersResponder,
     ) {
-        if let Err(e) = self.edits.send(SetRequest {
+        if let Err(e) = self.edits.send(ParamRequest::Set(SetRequest {
             parameters,
             responder,
-        }) {
+        })) {
             client.send_error(format!("the live view is stopping: {e}"));
-            e.into_inner().responder.respond(Vec::new());
+            if let ParamRequest::Set(r) = e.into_inner() {
+                r.responder.respond(Vec::new());
+            }
         }
     }
 }
@@ -199,17 +245,34 @@ impl ServerListener for Subscriptions {
     }
 }
 
-/// Applies each viewer edit through the nodes' own validation and answers with what holds now.
+/// Applies each viewer edit through the nodes' own validation and answers with what holds
+/// now; answers early parameter requests once every node has declared its parameters.
 fn serve_edits(
     mut client: ParamClient,
-    edits: Receiver<SetRequest>,
-    declared: Declared,
+    edits: Receiver<ParamRequest>,
+    params: ParamState,
     server: Arc<WebSocketServerHandle>,
     stop: Arc<AtomicBool>,
 ) -> Result<(), BusError> {
+    let ParamState { declared, complete } = params;
+    let mut early: Vec<GetRequest> = Vec::new();
     while !stop.load(Ordering::SeqCst) {
-        let req = match edits.recv_timeout(Duration::from_millis(100)) {
-            Ok(r) => r,
+        let next = edits.recv_timeout(Duration::from_millis(50));
+        let now = Instant::now();
+        let ready = complete.load(Ordering::SeqCst);
+        let (due, waiting): (Vec<_>, Vec<_>) = std::mem::take(&mut early)
+            .into_iter()
+            .partition(|r| ready || now >= r.deadline);
+        early = waiting;
+        for r in due {
+            r.responder.respond(parameters_named(&declared, &r.names));
+        }
+        let req = match next {
+            Ok(ParamRequest::Set(r)) => r,
+            Ok(ParamRequest::Get(r)) => {
+                early.push(r);
+                continue;
+            }
             Err(crossbeam_channel::RecvTimeoutError::Timeout) => continue,
             Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
         };
@@ -266,6 +329,17 @@ fn serve_edits(
     Ok(())
 }
 
+/// The declarations the parameter answers come from, and whether they are complete.
+#[derive(Clone, Default)]
+struct ParamState {
+    declared: Declared,
+    complete: Arc<AtomicBool>,
+}
+
+/// The live view waits at least this long before it calls its parameters complete, so that it
+/// has heard every running node's status (each node reports once a second).
+const HEAR_EVERY_NODE: Duration = Duration::from_secs(3);
+
 /// One bus subscription of the live view.
 struct Sub {
     topic: String,
@@ -287,6 +361,9 @@ struct LiveView {
     following: Option<String>,
     heart_sources: BTreeSet<String>,
     declared: Declared,
+    /// Set once every node seen has declared its parameters (after [`HEAR_EVERY_NODE`]).
+    params_complete: Arc<AtomicBool>,
+    started: Instant,
     /// Minimum interval between heart clouds from Vm frames, ns (from `heart_hz`).
     heart_interval_ns: Arc<AtomicU64>,
     served: u64,
@@ -500,6 +577,19 @@ impl LiveView {
         Ok(())
     }
 
+    /// Calls the parameters complete once every node seen on the status topic has declared
+    /// its own, and the live view has listened long enough to have seen every running node.
+    fn note_params_complete(&self) {
+        if self.params_complete.load(Ordering::Relaxed) || self.started.elapsed() < HEAR_EVERY_NODE
+        {
+            return;
+        }
+        let declared = lock(&self.declared);
+        if self.param_nodes.iter().all(|n| declared.contains_key(n)) {
+            self.params_complete.store(true, Ordering::SeqCst);
+        }
+    }
+
     /// Sends the last message of a latest-value topic to a viewer that just subscribed.
     fn catch_up(&self, sink: Option<SinkId>, topic: &str) {
         if let (Some(c), Some((t, bytes))) = (self.channels.get(topic), self.latest.get(topic)) {
@@ -535,19 +625,26 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         }
     };
     let heart_interval = Arc::new(AtomicU64::new(heart_interval_ns(p.f64("heart_hz"))));
-    let declared: Declared = Arc::default();
+    let params = ParamState::default();
     let (edits_tx, edits_rx) = unbounded();
     let (subs_tx, subs_rx) = unbounded();
     let fox = Context::new();
     let session = ctx.bus.session().to_string();
+    let door =
+        std::net::TcpListener::bind((address.as_str(), port)).map_err(|e| NodeError::Input {
+            what: format!("parameters address/port ({address}:{port})"),
+            reason: format!("the live view cannot listen there: {e}"),
+        })?;
+    // The SDK's server itself only on loopback: viewers reach it through the front door.
     let server = WebSocketServer::new()
         .name(format!("cardiotwin session {session}"))
-        .bind(&address, port)
+        .bind("127.0.0.1", 0)
         .context(&fox)
         .capabilities([Capability::Parameters])
         .supported_encodings(["json", "cdr"])
         .parameter_handler(Arc::new(Parameters {
-            declared: declared.clone(),
+            declared: params.declared.clone(),
+            complete: params.complete.clone(),
             edits: edits_tx,
         }))
         .listener(Arc::new(Subscriptions { tx: subs_tx }))
@@ -557,13 +654,23 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             reason: format!("the Foxglove WebSocket server could not start: {e}"),
         })?;
     let server = Arc::new(server);
-    let url = format!("ws://{address}:{}", server.port());
-    tracing::info!("live view on {url}: in Foxglove, Open connection, Foxglove WebSocket, {url}");
+    let public_port = door.local_addr().map_or(port, |a| a.port());
+    let closing = Arc::new(AtomicBool::new(false));
+    let door = front_door::spawn(
+        door,
+        std::net::SocketAddr::from(([127, 0, 0, 1], server.port())),
+        closing.clone(),
+    )
+    .map_err(|e| NodeError::Compute(format!("the live view's listener: {e}")))?;
+    let url = format!("ws://{address}:{public_port}");
+    tracing::info!(
+        "live view on {url} (foxglove.sdk.v1 and foxglove.websocket.v1): in Foxglove, Open connection, Foxglove WebSocket, {url}"
+    );
     let editing = Arc::new(AtomicBool::new(false));
     let editor = {
         let client = ParamClient::new(&ctx.bus)?;
-        let (declared, server, stop) = (declared.clone(), server.clone(), editing.clone());
-        std::thread::spawn(move || serve_edits(client, edits_rx, declared, server, stop))
+        let (params, server, stop) = (params.clone(), server.clone(), editing.clone());
+        std::thread::spawn(move || serve_edits(client, edits_rx, params, server, stop))
     };
     let mut live = LiveView {
         fox,
@@ -575,7 +682,9 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
         param_nodes: BTreeSet::new(),
         following: None,
         heart_sources: BTreeSet::new(),
-        declared,
+        declared: params.declared.clone(),
+        params_complete: params.complete.clone(),
+        started: Instant::now(),
         heart_interval_ns: heart_interval.clone(),
         served: 0,
         invalid: 0,
@@ -602,6 +711,10 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
     // viewer's connection.
     if let Ok(server) = Arc::try_unwrap(server) {
         server.stop().wait_blocking();
+    }
+    closing.store(true, Ordering::SeqCst);
+    if door.join().is_err() {
+        tracing::warn!("the live view's listener panicked");
     }
     result
 }
@@ -638,6 +751,7 @@ fn serve(
         while let Ok((sink, topic)) = subscribed.try_recv() {
             live.catch_up(sink, &topic);
         }
+        live.note_params_complete();
         live.readers.check()?;
         let (clients, served) = (server.client_count(), live.served);
         let changed = ctx.tick(

@@ -19,6 +19,8 @@
 //! rosbags refuses a file that holds a JSON channel, so these views are never written into the
 //! rosbag2 layout.
 
+use std::collections::{BTreeMap, BTreeSet};
+
 use cardiotwin_msgs::vm_frame::VmFrameView;
 use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, Message};
 use serde_json::{Value, json};
@@ -211,11 +213,10 @@ pub fn ecg_plot_topic(set_name: &str) -> String {
     format!("{ECG_PLOT_TOPIC}/{clean}")
 }
 
-/// Turns bus messages into view messages, remembering what a view combines (cell positions,
-/// the last activation map and Vm frame, the electrode set names).
-#[derive(Debug)]
-pub struct Views {
-    ecg_plots: EcgPlots,
+/// What the views of one heart combine: its cell positions, its last activation map and Vm
+/// frame, its electrode set names.
+#[derive(Debug, Default)]
+struct Heart {
     /// Cell centres in metres, once the anatomy has arrived.
     points: Option<Vec<[f32; 3]>>,
     activation: Option<Vec<f32>>,
@@ -224,9 +225,24 @@ pub struct Views {
     baseline_id: Option<u32>,
     /// Electrode set id -> name, from the last ElectrodeSets.
     set_names: Vec<(u32, String)>,
-    /// A heart cloud is made for one in this many VmFrames.
-    heart_vm_stride: u64,
     vm_frames: u64,
+}
+
+/// Turns bus messages into view messages, remembering what a view combines, per heart.
+///
+/// A heart is named by the node that published its anatomy. A sweep's workers each publish
+/// their job's anatomy, electrodes, frames and ECGs, so two workers' hearts never mix (a Vm
+/// frame of the male heart is never drawn on the female's cells); in a pipeline the anatomy,
+/// electrodes, solver and ecg are separate nodes, and a message from a node that published no
+/// anatomy belongs to the heart whose anatomy came last.
+#[derive(Debug)]
+pub struct Views {
+    ecg_plots: EcgPlots,
+    hearts: BTreeMap<String, Heart>,
+    /// The node whose anatomy came last ("" before any).
+    latest_heart: String,
+    /// A heart cloud is made for one in this many VmFrames (of each heart).
+    heart_vm_stride: u64,
     heart_seq: u32,
     diagnosis_seq: u32,
 }
@@ -235,16 +251,30 @@ impl Views {
     pub fn new(heart_vm_stride: u64, ecg_plots: EcgPlots) -> Self {
         Self {
             ecg_plots,
-            points: None,
-            activation: None,
-            vm: None,
-            baseline_id: None,
-            set_names: Vec::new(),
+            hearts: BTreeMap::new(),
+            latest_heart: String::new(),
             heart_vm_stride: heart_vm_stride.max(1),
-            vm_frames: 0,
             heart_seq: 0,
             diagnosis_seq: 0,
         }
+    }
+
+    /// The name of the heart a message of `source` belongs to.
+    fn heart_key(&self, source: &str) -> String {
+        if self.hearts.contains_key(source) {
+            source.to_string()
+        } else {
+            self.latest_heart.clone()
+        }
+    }
+
+    fn heart_mut(&mut self, source: &str) -> &mut Heart {
+        let key = self.heart_key(source);
+        self.hearts.entry(key).or_default()
+    }
+
+    fn heart_of(&self, source: &str) -> Option<&Heart> {
+        self.hearts.get(&self.heart_key(source))
     }
 
     /// The topics there are views on now, with their schema names: the fixed ones, and with
@@ -257,7 +287,12 @@ impl Views {
             (DIAGNOSIS_LOG_TOPIC.to_string(), LOG_SCHEMA),
         ];
         if self.ecg_plots == EcgPlots::EverySet {
-            for (_, name) in &self.set_names {
+            let names: BTreeSet<&String> = self
+                .hearts
+                .values()
+                .flat_map(|h| h.set_names.iter().map(|(_, n)| n))
+                .collect();
+            for name in names {
                 t.push((ecg_plot_topic(name), ECG_SAMPLE_SCHEMA));
             }
         }
@@ -274,31 +309,45 @@ impl Views {
                 [p(0), p(1), p(2)]
             })
             .collect();
-        self.points = Some(points);
-        self.activation = None;
-        self.vm = None;
-        self.heart(t)
+        let source = a.header.source_node.clone();
+        if !self.hearts.contains_key(&source) {
+            // Electrode sets that came before any anatomy belong to this heart.
+            let early = self.hearts.remove("").unwrap_or_default();
+            self.hearts.insert(source.clone(), early);
+        }
+        self.latest_heart = source.clone();
+        let heart = self.heart_mut(&source);
+        heart.points = Some(points);
+        heart.activation = None;
+        heart.vm = None;
+        self.heart(&source, t)
     }
 
     pub fn on_activation(&mut self, m: &ActivationMap, t: u64) -> Option<ViewMessage> {
-        self.activation = Some(m.activation_ms.clone());
-        self.heart(t)
+        let source = &m.header.source_node;
+        self.heart_mut(source).activation = Some(m.activation_ms.clone());
+        self.heart(source, t)
     }
 
-    /// A heart cloud for one in `heart_vm_stride` frames, and for the final one.
+    /// A heart cloud for one in `heart_vm_stride` frames of its heart, and for the final one.
     pub fn on_vm(&mut self, v: &VmFrameView<'_>, t: u64) -> Option<ViewMessage> {
-        let due = self.vm_frames.is_multiple_of(self.heart_vm_stride) || v.final_frame;
-        self.vm_frames += 1;
+        let stride = self.heart_vm_stride;
+        let source = &v.header.source_node;
+        let heart = self.heart_mut(source);
+        let due = heart.vm_frames.is_multiple_of(stride) || v.final_frame;
+        heart.vm_frames += 1;
         if !due {
             return None;
         }
-        self.vm = Some(v.vm_mv().into_owned());
-        self.heart(t)
+        heart.vm = Some(v.vm_mv().into_owned());
+        self.heart(source, t)
     }
 
-    /// One point cloud of the current state (none until the anatomy is known).
-    fn heart(&mut self, t: u64) -> Option<ViewMessage> {
-        let points = self.points.as_ref()?;
+    /// One point cloud of the current state of `source`'s heart (none until its anatomy is
+    /// known).
+    fn heart(&mut self, source: &str, t: u64) -> Option<ViewMessage> {
+        let heart = self.heart_of(source)?;
+        let points = heart.points.as_ref()?;
         let value = |field: &Option<Vec<f32>>, i: usize| {
             field
                 .as_ref()
@@ -306,9 +355,9 @@ impl Views {
                 .unwrap_or(f32::NAN)
         };
         let activation: Vec<f32> = (0..points.len())
-            .map(|i| value(&self.activation, i))
+            .map(|i| value(&heart.activation, i))
             .collect();
-        let vm: Vec<f32> = (0..points.len()).map(|i| value(&self.vm, i)).collect();
+        let vm: Vec<f32> = (0..points.len()).map(|i| value(&heart.vm, i)).collect();
         let msg = point_cloud_json(points, &[("activation_ms", &activation), ("vm_mv", &vm)], t);
         self.heart_seq = self.heart_seq.wrapping_add(1);
         Some(ViewMessage {
@@ -322,13 +371,14 @@ impl Views {
     }
 
     pub fn on_electrodes(&mut self, m: &ElectrodeSets, t: u64) -> Option<ViewMessage> {
-        self.set_names = m.sets.iter().map(|s| (s.id, s.name.clone())).collect();
+        let heart = self.heart_mut(&m.header.source_node);
+        heart.set_names = m.sets.iter().map(|s| (s.id, s.name.clone())).collect();
         let set = m
             .sets
             .iter()
             .find(|s| s.name == "baseline")
             .or_else(|| m.sets.first())?;
-        self.baseline_id = Some(set.id);
+        heart.baseline_id = Some(set.id);
         let colour = json!({"r": 1.0, "g": 0.75, "b": 0.1, "a": 1.0});
         let white = json!({"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0});
         let mut spheres = Vec::new();
@@ -377,10 +427,10 @@ impl Views {
         })
     }
 
-    fn set_name(&self, id: u32) -> String {
-        self.set_names
-            .iter()
-            .find(|(i, _)| *i == id)
+    /// The name of electrode set `id` of `source`'s heart.
+    fn set_name(&self, source: &str, id: u32) -> String {
+        self.heart_of(source)
+            .and_then(|h| h.set_names.iter().find(|(i, _)| *i == id))
             .map_or_else(|| format!("set {id}"), |(_, n)| n.clone())
     }
 
@@ -389,8 +439,10 @@ impl Views {
     /// whether anyone takes a topic, so unwatched plots cost nothing.
     pub fn on_ecg(&self, b: &EcgBlock, t: u64, wants: &dyn Fn(&str) -> bool) -> Vec<ViewMessage> {
         let mut plots: Vec<(String, usize)> = Vec::new();
+        let source = &b.header.source_node;
         let baseline_index = self
-            .baseline_id
+            .heart_of(source)
+            .and_then(|h| h.baseline_id)
             .and_then(|id| b.electrode_set_ids.iter().position(|&s| s == id))
             .unwrap_or(0);
         if wants(ECG_PLOT_TOPIC) && !b.electrode_set_ids.is_empty() {
@@ -398,7 +450,7 @@ impl Views {
         }
         if self.ecg_plots == EcgPlots::EverySet {
             for (index, id) in b.electrode_set_ids.iter().enumerate() {
-                let topic = ecg_plot_topic(&self.set_name(*id));
+                let topic = ecg_plot_topic(&self.set_name(source, *id));
                 if wants(&topic) {
                     plots.push((topic, index));
                 }
@@ -414,7 +466,7 @@ impl Views {
             let name = b
                 .electrode_set_ids
                 .get(set_index)
-                .map_or_else(String::new, |id| self.set_name(*id));
+                .map_or_else(String::new, |id| self.set_name(source, *id));
             let leads: Vec<Option<&[f32]>> =
                 (0..b.leads.len()).map(|l| b.lead(set_index, l)).collect();
             for i in 0..b.n_samples as usize {
@@ -441,7 +493,7 @@ impl Views {
 
     /// A log line for the Log panel: which set, which beat, what the criteria found.
     pub fn on_diagnosis(&mut self, d: &Diagnosis, t: u64) -> ViewMessage {
-        let set = self.set_name(d.electrode_set_id);
+        let set = self.set_name(&d.header.source_node, d.electrode_set_id);
         let who = if d.sex.is_empty() {
             String::new()
         } else {
@@ -562,6 +614,87 @@ mod tests {
             assert!(schema_of(name).is_some(), "{name}");
         }
         assert!(schema_of("nope").is_none());
+    }
+
+    fn anatomy(source: &str, cells: u32) -> Anatomy {
+        let mut a = Anatomy {
+            spacing_mm: 2.0,
+            ijk: (0..cells).flat_map(|i| [i, 0, 0]).collect(),
+            ..Anatomy::default()
+        };
+        a.header.schema = Anatomy::schema_id();
+        a.header.source_node = source.into();
+        a
+    }
+
+    fn vm(source: &str, cells: usize, value: f32) -> Vec<u8> {
+        let mut f = cardiotwin_msgs::VmFrame {
+            vm_mv: vec![value; cells],
+            ..cardiotwin_msgs::VmFrame::default()
+        };
+        f.header.schema = cardiotwin_msgs::VmFrame::schema_id();
+        f.header.source_node = source.into();
+        f.encode()
+    }
+
+    /// The points of a heart cloud and its Vm field, decoded from the view's JSON.
+    fn cloud(m: &ViewMessage) -> (usize, Vec<f32>) {
+        let v: Value = serde_json::from_str(&m.json).expect("JSON");
+        let stride = v["point_stride"].as_u64().expect("stride") as usize;
+        let data = v["data"].as_str().expect("data");
+        let bytes = base64_decode(data);
+        let n = bytes.len() / stride;
+        let vm = (0..n)
+            .map(|i| {
+                let o = i * stride + stride - 4;
+                f32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]])
+            })
+            .collect();
+        (n, vm)
+    }
+
+    fn base64_decode(s: &str) -> Vec<u8> {
+        const A: &[u8] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+        let digits: Vec<u32> = s
+            .bytes()
+            .filter(|&c| c != b'=')
+            .map(|c| A.iter().position(|&a| a == c).expect("base64 digit") as u32)
+            .collect();
+        digits
+            .chunks(4)
+            .flat_map(|q| {
+                let n = q.iter().fold(0u32, |acc, d| (acc << 6) | d) << (6 * (4 - q.len()));
+                let b = n.to_be_bytes();
+                b[1..q.len()].to_vec()
+            })
+            .collect()
+    }
+
+    /// Two sweep workers stream two hearts at once: each frame is drawn on its own heart's
+    /// cells; a pipeline's solver (no anatomy of its own) draws on the latest anatomy.
+    #[test]
+    fn two_workers_hearts_never_mix() {
+        let mut v = Views::new(1, EcgPlots::Baseline);
+        let wants = |_: &str| true;
+        let frame = |v: &mut Views, bytes: &[u8]| {
+            view_messages(v, "VmFrame", bytes, 1, &wants)
+                .first()
+                .map(cloud)
+                .expect("a heart cloud")
+        };
+        let a = anatomy("worker-1", 3).encode();
+        let b = anatomy("worker-2", 5).encode();
+        assert_eq!(view_messages(&mut v, "Anatomy", &a, 0, &wants).len(), 1);
+        assert_eq!(view_messages(&mut v, "Anatomy", &b, 0, &wants).len(), 1);
+        assert_eq!(
+            frame(&mut v, &vm("worker-1", 3, -80.0)),
+            (3, vec![-80.0; 3])
+        );
+        assert_eq!(frame(&mut v, &vm("worker-2", 5, 20.0)), (5, vec![20.0; 5]));
+        // worker-1's next frame still has its own three cells.
+        assert_eq!(frame(&mut v, &vm("worker-1", 3, 10.0)), (3, vec![10.0; 3]));
+        // A solver that published no anatomy: the latest heart (worker-2's five cells).
+        assert_eq!(frame(&mut v, &vm("solver", 5, 1.0)), (5, vec![1.0; 5]));
     }
 
     #[test]
