@@ -195,8 +195,8 @@ fn ecg_csv_seed() -> Vec<u8> {
 }
 
 fn small_bag() -> Vec<u8> {
+    use cardiotwin_msgs::topics::type_for_topic;
     use cardiotwin_node_recorder::bag::BagWriter;
-    use cardiotwin_node_recorder::types::type_for_topic;
     let path =
         std::env::temp_dir().join(format!("cardiotwin-fuzz-seed-{}.mcap", std::process::id()));
     let mut bag = BagWriter::create(&path).expect("bag");

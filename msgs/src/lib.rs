@@ -13,6 +13,8 @@ compile_error!(
 
 pub mod cdr;
 mod codec;
+pub mod foxglove;
+pub mod topics;
 pub mod type_hash;
 mod types;
 pub mod vm_frame;

@@ -3,12 +3,12 @@
 
 use std::path::Path;
 
+use cardiotwin_anatomy::message::anatomy_from_mesh;
 use cardiotwin_anatomy::{
     EndocardialActivation, Heart, InfarctLocation, InfarctRequest, ParametricSpec, Sex, Stage,
     TissueRules, dti::Dti004,
 };
 use cardiotwin_msgs::Anatomy;
-use cardiotwin_runtime::convert::anatomy_from_mesh;
 use cardiotwin_runtime::{
     AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, ParamStore,
 };

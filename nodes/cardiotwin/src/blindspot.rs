@@ -7,6 +7,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use cardiotwin_msgs::foxglove;
 use cardiotwin_msgs::{
     ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, Message, VmFrame,
 };
@@ -16,7 +17,6 @@ use cardiotwin_node_control::blindspot::{
 use cardiotwin_node_control::{Scenario, SweepSpec};
 use cardiotwin_node_recorder::BagWriter;
 use cardiotwin_node_recorder::read::{BagVisitor, ChannelRec, MessageHeader, scan};
-use cardiotwin_node_recorder::views;
 use serde_json::Value;
 
 #[derive(Debug, clap::Args)]
@@ -343,8 +343,8 @@ fn write_bag(map: &BlindspotMap, path: &Path) -> anyhow::Result<()> {
     let mut bag = BagWriter::create(path)?;
     let channel = bag.add_json_channel(
         "/cardiotwin/blindspot",
-        views::POINT_CLOUD_SCHEMA,
-        &views::point_cloud_schema(),
+        foxglove::POINT_CLOUD_SCHEMA,
+        &foxglove::point_cloud_schema(),
     )?;
     let f = |v: Option<f64>| v.map_or(f32::NAN, |v| v as f32);
     let points: Vec<[f32; 3]> = map
@@ -361,7 +361,7 @@ fn write_bag(map: &BlindspotMap, path: &Path) -> anyhow::Result<()> {
         .map(|r| f32::from(u8::from(r.st_mv.is_some_and(|s| s >= map.options.cut_mv))))
         .collect();
     let t = u64::try_from(cardiotwin_runtime::bus::wall_time_ns()).unwrap_or(0);
-    let msg = views::point_cloud_json(
+    let msg = foxglove::point_cloud_json(
         &points,
         &[
             ("st_mv", &st),

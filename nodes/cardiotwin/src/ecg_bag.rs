@@ -6,10 +6,10 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
+use cardiotwin_anatomy::message::mesh_from_anatomy;
 use cardiotwin_msgs::{Anatomy, Message, VmFrame};
 use cardiotwin_node_recorder::read::{BagVisitor, ChannelRec, MessageHeader, scan};
 use cardiotwin_runtime::ParamStore;
-use cardiotwin_runtime::convert::mesh_from_anatomy;
 use serde::Serialize;
 
 #[derive(Debug, clap::Args)]

@@ -536,7 +536,7 @@ fn replay_into_fresh_nodes_reproduces_ecg_and_diagnosis() {
 /// A small complete bag written through the crate, for the damage tests.
 fn small_bag(path: &Path) {
     let mut bag = cardiotwin_node_recorder::BagWriter::create(path).expect("create");
-    let info = cardiotwin_node_recorder::type_for_topic("ecg").expect("type");
+    let info = cardiotwin_msgs::topics::type_for_topic("ecg").expect("type");
     let ch = bag
         .add_cdr_channel("cardiotwin/t/ecg", "ecg", &info)
         .expect("channel");

@@ -102,7 +102,7 @@ fn type_hashes_match_the_ros2_generator() {
         assert_eq!(Some(&ours), theirs.get(&full), "{full}");
     }
     // The hashes the ros2 node puts in its keys are the same ones.
-    for t in cardiotwin_node_recorder::types::all_types() {
+    for t in cardiotwin_msgs::topics::all_types() {
         assert_eq!(
             Some(&t.type_hash().expect("hash")),
             theirs.get(&t.schema_name()),

@@ -13,10 +13,10 @@
 
 use std::sync::atomic::AtomicBool;
 
+use cardiotwin_anatomy::message::mesh_from_anatomy;
 use cardiotwin_clinical::{DelineationConfig, delineate_beat, last_beat_start};
 use cardiotwin_ecg::{PointLeadFields, leads::wilson_central_terminal};
 use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets};
-use cardiotwin_runtime::convert::mesh_from_anatomy;
 use serde::{Deserialize, Serialize};
 
 use crate::SweepError;

@@ -7,9 +7,9 @@
 
 use std::time::Duration;
 
+use cardiotwin_anatomy::message::mesh_from_anatomy;
 use cardiotwin_ecg::{EcgScale, EcgSource, ElectrodeSet, LEADS, LeadFieldMatrix, TwelveLead};
 use cardiotwin_msgs::{Anatomy, EcgBlock, ElectrodeSets, Header, VmFrame};
-use cardiotwin_runtime::convert::mesh_from_anatomy;
 use cardiotwin_runtime::{
     AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, ParamStore, Publisher,
     StreamWatch,

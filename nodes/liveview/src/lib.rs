@@ -2,7 +2,7 @@
 //! protocol (the `foxglove` SDK's server), so a person watches the twin while it runs.
 //!
 //! It subscribes to the session like the recorder does and serves
-//! - the views the recorder writes into bags ([`cardiotwin_node_recorder::views`]): ECG plots
+//! - the views the recorder writes into bags ([`cardiotwin_msgs::foxglove`]): ECG plots
 //!   (the baseline placement on `/cardiotwin/ecg_plot`, every placement on
 //!   `/cardiotwin/ecg_plot/<set>`), the heart as a `foxglove.PointCloud` coloured by Vm and
 //!   activation time (at most `heart_hz` clouds a second while the solver runs), the baseline
@@ -28,14 +28,12 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
+use cardiotwin_msgs::foxglove::{self as views, EcgPlots, ViewMessage, Views};
+use cardiotwin_msgs::topics::{PARAMS_PREFIX, TypeInfo, channel_topic, type_for_topic};
 use cardiotwin_msgs::vm_frame::VmFrameView;
 use cardiotwin_msgs::{Message, NodeStatus, ParamDecl, Params};
-use cardiotwin_node_recorder::types::PARAMS_PREFIX;
-use cardiotwin_node_recorder::views::{self, EcgPlots, ViewMessage, Views};
-use cardiotwin_node_recorder::{
-    DRAIN_LIMIT, Incoming, KeepFn, Readers, TypeInfo, channel_topic, type_for_topic,
-};
 use cardiotwin_runtime::bus::check_name;
+use cardiotwin_runtime::readers::{DRAIN_LIMIT, Incoming, KeepFn, Readers};
 use cardiotwin_runtime::{
     AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamClient, ParamSpec,
     TypedValue,

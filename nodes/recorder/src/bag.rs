@@ -12,7 +12,7 @@ use mcap::records::MessageHeader;
 use serde::Serialize;
 
 use crate::error::BagError;
-use crate::types::{TypeInfo, channel_topic, offered_qos_yaml};
+use cardiotwin_msgs::topics::{TypeInfo, channel_topic, offered_qos_yaml};
 
 /// Uncompressed bytes after which the open chunk is closed, written and flushed.
 pub const CHUNK_BYTES: usize = 1 << 20;

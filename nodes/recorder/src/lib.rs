@@ -14,7 +14,7 @@
 //! never delays another and a slow disk pushes back on the bus instead of growing memory.
 //! Chunks are written whole and flushed at 1 MiB or after a second (see [`bag`]), so a
 //! recorder killed with SIGKILL leaves a bag readable up to its last chunk; SIGTERM records
-//! what the readers still hold (for at most [`DRAIN_LIMIT`]) and finishes the summary, well
+//! what the readers still hold (for at most [`cardiotwin_runtime::readers::DRAIN_LIMIT`]) and finishes the summary, well
 //! within the launcher's grace.
 
 pub mod bag;
@@ -24,28 +24,21 @@ pub mod jobs;
 pub mod read;
 pub mod replay;
 pub mod rosbag2;
-pub mod types;
-pub mod views;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use cardiotwin_msgs::vm_frame::VmFrameView;
+use cardiotwin_msgs::foxglove;
+use cardiotwin_msgs::topics::{PARAMS_PREFIX, TypeInfo, type_for_topic};
 use cardiotwin_msgs::{Message, NodeStatus, Params};
-use cardiotwin_runtime::bus::{RawSubscriber, wall_time_ns};
-use cardiotwin_runtime::{
-    AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec,
-};
-use crossbeam_channel::{Receiver, Sender, bounded};
+use cardiotwin_runtime::bus::wall_time_ns;
+use cardiotwin_runtime::readers::{DRAIN_LIMIT, Incoming, Readers, keep_vm_stride};
+use cardiotwin_runtime::{AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec};
 
 pub use bag::{BagWriter, FinishedBag};
 pub use error::BagError;
 pub use read::{BagScan, RepairReport, repair, scan};
-pub use types::{TypeInfo, channel_topic, type_for_schema_name, type_for_topic};
 
 pub const KIND: &str = "recorder";
 
@@ -115,29 +108,6 @@ pub fn param_specs() -> Vec<ParamSpec> {
     ]
 }
 
-/// A payload as a reader thread received it.
-#[derive(Debug)]
-pub struct Incoming {
-    /// Which subscription, as given to [`spawn_reader`].
-    pub sub: usize,
-    /// Unix time of receipt, ns.
-    pub log_time: u64,
-    pub bytes: Vec<u8>,
-}
-
-/// Decides, before the copy, whether a received payload is kept.
-pub type KeepFn = Box<dyn FnMut(&[u8]) -> bool + Send>;
-
-/// A reader filter that keeps one VmFrame in `stride` (and the final one): frames are large
-/// and most are dropped.
-pub fn keep_vm_stride(stride: u64) -> KeepFn {
-    Box::new(move |bytes| {
-        VmFrameView::parse(bytes)
-            .map(|v| v.final_frame || v.header.sequence.is_multiple_of(stride))
-            .unwrap_or(true)
-    })
-}
-
 /// One subscription: its topic, type, and the MCAP channel it is recorded on (none for the
 /// status subscription kept only to discover nodes).
 struct Sub {
@@ -146,153 +116,10 @@ struct Sub {
     channel: Option<u16>,
 }
 
-/// The reader threads of a node that listens to many topics (the recorder, the live view):
-/// one thread per subscription, all handing payloads to one bounded channel.
-#[derive(Debug)]
-pub struct Readers {
-    tx: Sender<Incoming>,
-    rx: Receiver<Incoming>,
-    stop: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<Result<(), BusError>>>,
-}
-
-impl Default for Readers {
-    fn default() -> Self {
-        let (tx, rx) = bounded(1024);
-        Self {
-            tx,
-            rx,
-            stop: Arc::new(AtomicBool::new(false)),
-            threads: Vec::new(),
-        }
-    }
-}
-
-impl Readers {
-    /// Readers that are already stopping: what takes the place of readers being drained,
-    /// so nothing subscribed meanwhile is left reading.
-    pub fn stopped() -> Self {
-        let r = Self::default();
-        r.stop.store(true, Ordering::SeqCst);
-        r
-    }
-
-    /// Whether these readers are stopping (no new subscription is worth making).
-    pub fn is_stopped(&self) -> bool {
-        self.stop.load(Ordering::SeqCst)
-    }
-
-    /// Reads `raw` on a thread of its own; its payloads come out of [`recv`](Self::recv)
-    /// tagged `sub`. `keep`, if given, drops payloads before they are copied.
-    pub fn spawn(&mut self, sub: usize, raw: Box<dyn RawSubscriber>, keep: Option<KeepFn>) {
-        if self.is_stopped() {
-            return;
-        }
-        self.threads.push(spawn_reader(
-            sub,
-            raw,
-            self.tx.clone(),
-            self.stop.clone(),
-            keep,
-        ));
-    }
-
-    /// Payloads handed over and not yet received.
-    pub fn queued(&self) -> usize {
-        self.rx.len()
-    }
-
-    /// The next payload, if one arrives within `timeout`.
-    pub fn recv(&self, timeout: Duration) -> Option<Incoming> {
-        self.rx.recv_timeout(timeout).ok()
-    }
-
-    /// Fails when a reader has stopped on its own: with its bus error, or because it panicked.
-    pub fn check(&mut self) -> Result<(), NodeError> {
-        if let Some(i) = self.threads.iter().position(JoinHandle::is_finished) {
-            let h = self.threads.swap_remove(i);
-            match h.join() {
-                Ok(Ok(())) => {}
-                Ok(Err(e)) => return Err(e.into()),
-                Err(_) => return Err(NodeError::Compute("a reader thread panicked".into())),
-            }
-        }
-        Ok(())
-    }
-
-    /// Stops the readers and hands `handle` what they still deliver until every one has
-    /// finished (received meanwhile, so a full channel cannot keep them from finishing), or
-    /// until `limit` has passed: a node that is stopping must finish its files within the
-    /// launcher's grace even when a transport keeps a reader busy. Returns how many readers
-    /// were still running then (left behind; the process ends them).
-    pub fn drain(&mut self, limit: Duration, mut handle: impl FnMut(Incoming)) -> usize {
-        self.stop.store(true, Ordering::SeqCst);
-        let deadline = Instant::now() + limit;
-        loop {
-            match self.rx.recv_timeout(Duration::from_millis(20)) {
-                Ok(m) => handle(m),
-                Err(_)
-                    if self.threads.iter().all(JoinHandle::is_finished) && self.rx.is_empty() =>
-                {
-                    break;
-                }
-                Err(_) => {}
-            }
-            if Instant::now() >= deadline {
-                break;
-            }
-        }
-        let (done, running): (Vec<_>, Vec<_>) =
-            self.threads.drain(..).partition(JoinHandle::is_finished);
-        for h in done {
-            if let Ok(Err(e)) = h.join() {
-                tracing::warn!("reader stopped with an error: {e}");
-            }
-        }
-        running.len()
-    }
-}
-
-/// Receives on one subscriber until `stop`, then drains what is already queued; `keep`, if
-/// given, drops payloads before they are copied.
-fn spawn_reader(
-    sub: usize,
-    mut raw: Box<dyn RawSubscriber>,
-    tx: Sender<Incoming>,
-    stop: Arc<AtomicBool>,
-    mut keep: Option<KeepFn>,
-) -> JoinHandle<Result<(), BusError>> {
-    std::thread::spawn(move || {
-        loop {
-            let stopping = stop.load(Ordering::SeqCst);
-            let timeout = if stopping {
-                Duration::ZERO
-            } else {
-                Duration::from_millis(100)
-            };
-            let got = raw.recv_with(timeout, &mut |bytes| {
-                if let Some(keep) = &mut keep
-                    && !keep(bytes)
-                {
-                    return;
-                }
-                let _ = tx.send(Incoming {
-                    sub,
-                    log_time: u64::try_from(wall_time_ns()).unwrap_or(0),
-                    bytes: bytes.to_vec(),
-                });
-            })?;
-            if stopping && !got {
-                return Ok(());
-            }
-        }
-    })
-}
-
 /// The recorder's state while it runs.
 struct Recorder {
     bag: BagWriter,
-    views: Option<views::Views>,
+    views: Option<foxglove::Views>,
     /// View topic -> its JSON channel in the bag.
     view_channels: BTreeMap<String, u16>,
     subs: Vec<Sub>,
@@ -349,7 +176,7 @@ impl Recorder {
         {
             return Ok(());
         }
-        let topic = format!("{}{node}", types::PARAMS_PREFIX);
+        let topic = format!("{}{node}", PARAMS_PREFIX);
         if cardiotwin_runtime::bus::check_name(&topic).is_err() {
             return Ok(());
         }
@@ -401,7 +228,7 @@ impl Recorder {
             _ => {}
         }
         if let Some(v) = &mut self.views {
-            let out = views::view_messages(v, type_name, &m.bytes, m.log_time, &|_| true);
+            let out = foxglove::view_messages(v, type_name, &m.bytes, m.log_time, &|_| true);
             for msg in out {
                 self.write_view(&msg)?;
             }
@@ -411,11 +238,11 @@ impl Recorder {
     }
 
     /// Writes one view message on its JSON channel, adding the channel the first time.
-    fn write_view(&mut self, m: &views::ViewMessage) -> Result<(), NodeError> {
+    fn write_view(&mut self, m: &foxglove::ViewMessage) -> Result<(), NodeError> {
         let channel = match self.view_channels.get(&m.topic) {
             Some(c) => *c,
             None => {
-                let schema = views::schema_of(m.schema_name).unwrap_or_default();
+                let schema = foxglove::schema_of(m.schema_name).unwrap_or_default();
                 let c = self
                     .bag
                     .add_json_channel(&m.topic, m.schema_name, &schema)
@@ -580,14 +407,14 @@ impl RecordingPlan {
 fn open_views(
     bag: &mut BagWriter,
     plan: &RecordingPlan,
-) -> Result<(Option<views::Views>, BTreeMap<String, u16>), NodeError> {
+) -> Result<(Option<foxglove::Views>, BTreeMap<String, u16>), NodeError> {
     let mut channels = BTreeMap::new();
     if !plan.want_views {
         return Ok((None, channels));
     }
-    let v = views::Views::new(plan.heart_vm_stride, views::EcgPlots::Baseline);
+    let v = foxglove::Views::new(plan.heart_vm_stride, foxglove::EcgPlots::Baseline);
     for (topic, schema_name) in v.topics() {
-        let schema = views::schema_of(schema_name).unwrap_or_default();
+        let schema = foxglove::schema_of(schema_name).unwrap_or_default();
         let c = bag
             .add_json_channel(&topic, schema_name, &schema)
             .map_err(bag_err)?;
@@ -742,10 +569,6 @@ fn record(
     Ok(())
 }
 
-/// How long a stopping recorder keeps recording what its readers still deliver before it
-/// finishes the bag: well inside the launcher's default grace of 5 s.
-pub const DRAIN_LIMIT: Duration = Duration::from_secs(2);
-
 /// Stops the readers and records what they still deliver until every one has finished (or
 /// [`DRAIN_LIMIT`] has passed). No subscription is added meanwhile.
 fn drain(ctx: &NodeContext, rec: &mut Recorder) -> Result<(), NodeError> {
@@ -769,86 +592,4 @@ fn drain(ctx: &NodeContext, rec: &mut Recorder) -> Result<(), NodeError> {
         );
     }
     first_err.map_or(Ok(()), Err)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A subscriber whose transport never runs dry (a publisher that keeps sending, or a
-    /// transport that keeps reporting a payload).
-    struct Flood;
-
-    impl RawSubscriber for Flood {
-        fn recv_with(
-            &mut self,
-            _timeout: Duration,
-            on_payload: &mut dyn FnMut(&[u8]),
-        ) -> Result<bool, BusError> {
-            on_payload(&[0u8; 8]);
-            Ok(true)
-        }
-    }
-
-    /// A subscriber with two payloads left, then nothing.
-    struct Two(u8);
-
-    impl RawSubscriber for Two {
-        fn recv_with(
-            &mut self,
-            timeout: Duration,
-            on_payload: &mut dyn FnMut(&[u8]),
-        ) -> Result<bool, BusError> {
-            if self.0 < 2 {
-                self.0 += 1;
-                on_payload(&[self.0]);
-                return Ok(true);
-            }
-            std::thread::sleep(timeout);
-            Ok(false)
-        }
-    }
-
-    #[test]
-    fn drain_hands_over_what_is_left_and_ends() {
-        let mut r = Readers::default();
-        r.spawn(0, Box::new(Two(0)), None);
-        let mut got = Vec::new();
-        let left = r.drain(Duration::from_secs(30), |m| got.push(m.bytes));
-        assert_eq!(left, 0);
-        assert_eq!(got, vec![vec![1], vec![2]]);
-    }
-
-    #[test]
-    fn drain_gives_up_on_a_reader_that_never_runs_dry() {
-        let mut r = Readers::default();
-        r.spawn(0, Box::new(Flood), None);
-        r.spawn(1, Box::new(Two(0)), None);
-        let started = Instant::now();
-        let mut from_two = 0;
-        let left = r.drain(Duration::from_millis(300), |m| {
-            if m.sub == 1 {
-                from_two += 1;
-            }
-        });
-        assert_eq!(left, 1, "the flooded reader is left behind");
-        assert_eq!(
-            from_two, 2,
-            "the other reader's payloads are all handed over"
-        );
-        assert!(
-            started.elapsed() < Duration::from_secs(20),
-            "drain must end"
-        );
-    }
-
-    #[test]
-    fn stopped_readers_start_nothing() {
-        let mut r = Readers::stopped();
-        assert!(r.is_stopped());
-        r.spawn(0, Box::new(Flood), None);
-        let left = r.drain(Duration::from_millis(200), |_| {});
-        assert_eq!(left, 0);
-        assert!(Readers::default().queued() == 0 && !Readers::default().is_stopped());
-    }
 }

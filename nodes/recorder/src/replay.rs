@@ -19,7 +19,7 @@ use serde::Serialize;
 
 use crate::error::BagError;
 use crate::read::{BagVisitor, ChannelRec, scan};
-use crate::types::{TypeInfo, type_for_schema_name};
+use cardiotwin_msgs::topics::{TypeInfo, type_for_schema_name};
 
 /// How to replay.
 #[derive(Debug, Clone)]

@@ -130,7 +130,7 @@ mod tests {
         let c = vec![ChannelStats {
             topic: "/cardiotwin/ecg".into(),
             type_name: "cardiotwin_msgs/msg/EcgBlock".into(),
-            offered_qos: crate::types::offered_qos_yaml(cardiotwin_msgs::Qos {
+            offered_qos: cardiotwin_msgs::topics::offered_qos_yaml(cardiotwin_msgs::Qos {
                 latched: false,
                 lossless: true,
                 large: false,

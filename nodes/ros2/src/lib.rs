@@ -22,11 +22,10 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::net::IpAddr;
 use std::time::Duration;
 
+use cardiotwin_msgs::topics::{PARAMS_PREFIX, TypeInfo, all_types, channel_topic, type_for_topic};
 use cardiotwin_msgs::{Message, NodeStatus, Params};
-use cardiotwin_node_recorder::types::PARAMS_PREFIX;
-use cardiotwin_node_recorder::{DRAIN_LIMIT, Incoming, Readers, TypeInfo, channel_topic};
-use cardiotwin_node_recorder::{type_for_topic, types::all_types};
 use cardiotwin_runtime::bus::{ZenohConfig, ZenohMode, check_name};
+use cardiotwin_runtime::readers::{DRAIN_LIMIT, Incoming, Readers};
 use cardiotwin_runtime::{
     AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamClient, ParamSpec,
 };

@@ -2,10 +2,10 @@
 //! parameters, the node context (status, shutdown) and the options every node shares.
 
 pub mod bus;
-pub mod convert;
 pub mod node;
 pub mod param_client;
 pub mod params;
+pub mod readers;
 pub mod stream;
 
 pub use bus::{Bus, BusError, Publisher, Subscriber, TransportKind, ZenohConfig, ZenohMode};

@@ -3,9 +3,9 @@
 
 use std::time::{Duration, Instant};
 
+use cardiotwin_anatomy::message::mesh_from_anatomy;
 use cardiotwin_msgs::{ActivationMap, Anatomy, EcgBlock, Header, VmFrame};
 use cardiotwin_node_ecg::EcgStream;
-use cardiotwin_runtime::convert::mesh_from_anatomy;
 use cardiotwin_runtime::{
     AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, ParamStore,
 };

@@ -26,6 +26,7 @@ pub mod error;
 pub mod fields;
 pub mod infarct;
 pub mod math;
+pub mod message;
 pub mod parametric;
 mod spatial;
 pub mod vtk;

@@ -1,5 +1,5 @@
 //! Between the Anatomy message and the solver's mesh: the one place this mapping lives, for
-//! every node that receives an anatomy.
+//! every node that publishes or receives an anatomy (the bus itself knows nothing of meshes).
 
 use cardiotwin_msgs::Anatomy;
 use cardiotwin_solver::{CellType, MeshError, VoxelMesh, Zone};

@@ -1,10 +1,11 @@
-//! Which message type travels on which bus topic, and what a bag needs to know about it: the
-//! ROS 2 schema to embed, the QoS to replay it with, and how to move a payload to another
-//! session. One table, so the recorder and the replayer can never disagree.
+//! Which message type travels on which bus topic, and what a tool that handles any of them
+//! needs to know about it: the ROS 2 schema to embed, the QoS to offer or replay it with, and
+//! how to move a payload to another session. One table, so the recorder, the replayer, the live
+//! view and the ROS 2 bridge can never disagree.
 
-use cardiotwin_msgs::cdr::CdrReader;
-use cardiotwin_msgs::type_hash::TypeHashError;
-use cardiotwin_msgs::{
+use crate::cdr::CdrReader;
+use crate::type_hash::TypeHashError;
+use crate::{
     ActivationMap, Anatomy, Cdr, DecodeError, Diagnosis, EcgBlock, ElectrodeSets, Header, Message,
     NodeStatus, ParamAck, ParamChange, Params, Qos, SweepCommand, VmFrame,
 };
@@ -148,7 +149,7 @@ mod tests {
 
     #[test]
     fn every_default_topic_has_a_type() {
-        for t in cardiotwin_msgs::ALL_TOPICS {
+        for t in crate::ALL_TOPICS {
             let info = type_for_topic(t).expect("type for topic");
             assert_eq!(info.topic, *t);
             assert!(info.schema_text().contains("cardiotwin_msgs/Header header"));

@@ -1,7 +1,7 @@
-//! Views that Foxglove renders without plugins: JSON messages with `jsonschema` schemas, three
-//! of them Foxglove's own well-known types (recognised by schema name). The recorder writes
-//! them beside the CDR channels of a plain MCAP bag; the live view serves the same messages
-//! over Foxglove's WebSocket protocol. [`Views`] turns bus messages into [`ViewMessage`]s and
+//! Views of the messages that Foxglove renders without plugins: JSON messages with
+//! `jsonschema` schemas, three of them Foxglove's own well-known types (recognised by schema
+//! name). The recorder writes them beside the CDR channels of a plain MCAP bag; the live view
+//! serves the same messages over Foxglove's WebSocket protocol. [`Views`] turns bus messages into [`ViewMessage`]s and
 //! knows nothing of where they go.
 //!
 //! - `/cardiotwin/ecg_plot`: one message per ECG sample of the baseline electrode set, with a
@@ -21,8 +21,8 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use cardiotwin_msgs::vm_frame::VmFrameView;
-use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, Message};
+use crate::vm_frame::VmFrameView;
+use crate::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, Message};
 use serde_json::{Value, json};
 
 pub const ECG_PLOT_TOPIC: &str = "/cardiotwin/ecg_plot";
@@ -628,11 +628,11 @@ mod tests {
     }
 
     fn vm(source: &str, cells: usize, value: f32) -> Vec<u8> {
-        let mut f = cardiotwin_msgs::VmFrame {
+        let mut f = crate::VmFrame {
             vm_mv: vec![value; cells],
-            ..cardiotwin_msgs::VmFrame::default()
+            ..crate::VmFrame::default()
         };
-        f.header.schema = cardiotwin_msgs::VmFrame::schema_id();
+        f.header.schema = crate::VmFrame::schema_id();
         f.header.source_node = source.into();
         f.encode()
     }
