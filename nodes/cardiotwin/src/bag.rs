@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
+use cardiotwin_node_recorder::export::{ExportTable, export_csv};
 use cardiotwin_node_recorder::info::BagInfo;
 use cardiotwin_node_recorder::jobs::SweepJobs;
 use cardiotwin_node_recorder::replay::{ReplayOptions, replay};
@@ -283,175 +284,28 @@ fn replay_cmd(a: &ReplayArgs) -> anyhow::Result<i32> {
     Ok(if report.interrupted { 130 } else { 0 })
 }
 
-/// Collects the recorded EcgBlocks and Diagnoses of a bag.
-#[derive(Default)]
-struct Collect {
-    ecg: Vec<cardiotwin_msgs::EcgBlock>,
-    diagnosis: Vec<cardiotwin_msgs::Diagnosis>,
-    jobs: SweepJobs,
-    invalid: usize,
-}
-
-impl Collect {
-    /// The job a message belongs to, or its session in a bag that is no sweep.
-    fn job_of<'a>(&'a self, h: &'a cardiotwin_msgs::Header) -> &'a str {
-        if self.jobs.jobs.is_empty() {
-            return &h.session;
-        }
-        self.jobs.job_of(h).unwrap_or("")
-    }
-}
-
-impl cardiotwin_node_recorder::read::BagVisitor for Collect {
-    fn message(
-        &mut self,
-        channel: &cardiotwin_node_recorder::read::ChannelRec,
-        header: &cardiotwin_node_recorder::read::MessageHeader,
-        data: &[u8],
-    ) -> Result<(), cardiotwin_node_recorder::BagError> {
-        use cardiotwin_msgs::{Diagnosis, EcgBlock, Message};
-        // JSON view channels and other types are not CDR of these schemas: skipped.
-        let Ok(schema) = cardiotwin_msgs::peek_schema(data) else {
-            return Ok(());
-        };
-        if schema == EcgBlock::schema_id() {
-            match EcgBlock::decode(data) {
-                Ok(b) => self.ecg.push(b),
-                Err(_) => self.invalid += 1,
-            }
-        } else if schema == Diagnosis::schema_id() {
-            match Diagnosis::decode(data) {
-                Ok(d) => self.diagnosis.push(d),
-                Err(_) => self.invalid += 1,
-            }
-        } else {
-            self.jobs.message(channel, header, data)?;
-        }
-        Ok(())
-    }
-}
-
 fn export(a: &ExportArgs) -> anyhow::Result<i32> {
-    use std::fmt::Write as _;
     let file = mcap_file(&a.file)?;
-    let mut c = Collect::default();
-    let report = scan(&file, &mut c)?;
-    if c.invalid > 0 {
+    let table = match a.topic.as_str() {
+        "ecg" => ExportTable::Ecg { set_id: a.set },
+        "diagnosis" => ExportTable::Diagnosis,
+        other => anyhow::bail!("--topic {other}: expected ecg or diagnosis"),
+    };
+    let t = export_csv(&file, table, a.job.as_deref())?;
+    if t.invalid > 0 {
         eprintln!(
             "{}: {} recorded messages did not decode and were skipped",
             file.display(),
-            c.invalid
+            t.invalid
         );
     }
-    let mut out = String::new();
-    let rows = match a.topic.as_str() {
-        "ecg" => {
-            let mut leads: Vec<String> = Vec::new();
-            let mut n = 0;
-            for b in &c.ecg {
-                let job = c.job_of(&b.header);
-                if a.job.as_deref().is_some_and(|j| j != job) {
-                    continue;
-                }
-                let Some(si) = b.electrode_set_ids.iter().position(|&id| id == a.set) else {
-                    continue;
-                };
-                if leads.is_empty() {
-                    leads = b.leads.clone();
-                    let _ = writeln!(out, "t_ms,{},job", leads.join(","));
-                }
-                anyhow::ensure!(
-                    b.leads == leads,
-                    "{}: EcgBlocks with different lead lists",
-                    file.display()
-                );
-                let dt_ms = 1000.0 / b.sample_rate_hz;
-                for k in 0..b.n_samples as usize {
-                    let mut line = format!("{}", b.t0_ms + k as f64 * dt_ms);
-                    for li in 0..leads.len() {
-                        let v = b
-                            .lead(si, li)
-                            .and_then(|l| l.get(k))
-                            .copied()
-                            .unwrap_or(f32::NAN);
-                        let _ = write!(line, ",{v}");
-                    }
-                    let _ = writeln!(out, "{line},{job}");
-                    n += 1;
-                }
-            }
-            anyhow::ensure!(
-                n > 0,
-                "{}: no ECG samples of electrode set {}{} (the bag has {} EcgBlocks)",
-                file.display(),
-                a.set,
-                a.job
-                    .as_deref()
-                    .map(|j| format!(" in job {j:?}"))
-                    .unwrap_or_default(),
-                c.ecg.len()
-            );
-            n
-        }
-        "diagnosis" => {
-            let _ = writeln!(
-                out,
-                "job,electrode_set_id,lead,qrs_onset_ms,qrs_offset_ms,qrs_duration_ms,t_peak_ms,t_end_ms,tpte_ms,qt_ms,st_mv,t_amplitude_mv,st_elevation,qrs_prolonged,tpte_prolonged,flags"
-            );
-            let mut n = 0;
-            for d in &c.diagnosis {
-                let job = c.job_of(&d.header);
-                if a.job.as_deref().is_some_and(|j| j != job) {
-                    continue;
-                }
-                for l in &d.leads {
-                    let _ = writeln!(
-                        out,
-                        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                        job,
-                        d.electrode_set_id,
-                        l.lead,
-                        l.qrs_onset_ms,
-                        l.qrs_offset_ms,
-                        l.qrs_duration_ms,
-                        l.t_peak_ms,
-                        l.t_end_ms,
-                        l.tpte_ms,
-                        l.qt_ms,
-                        l.st_mv,
-                        l.t_amplitude_mv,
-                        d.st_elevation,
-                        d.qrs_prolonged,
-                        d.tpte_prolonged,
-                        l.flags.join(";")
-                    );
-                    n += 1;
-                }
-            }
-            anyhow::ensure!(
-                n > 0,
-                "{}: no Diagnosis messages recorded{}",
-                file.display(),
-                a.job
-                    .as_deref()
-                    .map(|j| format!(" for job {j:?}"))
-                    .unwrap_or_default()
-            );
-            n
-        }
-        other => anyhow::bail!("--topic {other}: expected ecg or diagnosis"),
-    };
-    std::fs::write(&a.csv, out).with_context(|| format!("writing {}", a.csv.display()))?;
+    std::fs::write(&a.csv, &t.csv).with_context(|| format!("writing {}", a.csv.display()))?;
     println!(
         "{} rows of {} from {}{} to {}",
-        rows,
+        t.rows,
         a.topic,
         file.display(),
-        if report.complete {
-            ""
-        } else {
-            " (unfinished bag)"
-        },
+        if t.complete { "" } else { " (unfinished bag)" },
         a.csv.display()
     );
     Ok(0)

@@ -19,6 +19,7 @@
 
 pub mod bag;
 pub mod error;
+pub mod export;
 pub mod info;
 pub mod jobs;
 pub mod read;
