@@ -225,6 +225,36 @@ role = "task"
     )
 }
 
+/// `cardiotwin launch FILE --live-view 127.0.0.1:PORT`, its stderr piped.
+fn launch_with_live_view(file: &std::path::Path, port: u16) -> std::process::Child {
+    cardiotwin()
+        .arg("launch")
+        .arg(file)
+        .arg("--live-view")
+        .arg(format!("127.0.0.1:{port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launch")
+}
+
+/// What the solver node itself holds for `conductivity_scale` (`cardiotwin param get`).
+fn solver_conductivity_scale(session: &str) -> String {
+    let got = cardiotwin()
+        .args([
+            "param",
+            "get",
+            "solver",
+            "conductivity_scale",
+            "--session",
+            session,
+        ])
+        .output()
+        .expect("param get");
+    assert!(got.status.success(), "{}", stderr_of(&got));
+    String::from_utf8_lossy(&got.stdout).trim().to_string()
+}
+
 /// Every `/cardiotwin/...` topic a Foxglove layout names (message paths cut at the field).
 fn collect_topics(v: &Value, out: &mut Vec<String>) {
     match v {
@@ -255,15 +285,7 @@ fn foxglove_client_sees_the_running_twin_and_edits_a_parameter() {
     let session = format!("live{}", std::process::id());
     let port = free_port();
     let file = pipeline_launch(&session);
-    let mut launcher = cardiotwin()
-        .arg("launch")
-        .arg(&file)
-        .arg("--live-view")
-        .arg(format!("127.0.0.1:{port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("launch");
+    let mut launcher = launch_with_live_view(&file, port);
     let mut fox = FoxClient::connect(port, Duration::from_secs(60));
     // It listens on loopback only: the kernel's socket table has it on 127.0.0.1.
     if let Ok(tcp) = std::fs::read_to_string("/proc/net/tcp") {
@@ -397,23 +419,7 @@ fn foxglove_client_sees_the_running_twin_and_edits_a_parameter() {
         param(&answer, "solver.conductivity_scale"),
         Some(&json!(1.5))
     );
-    let got = cardiotwin()
-        .args([
-            "param",
-            "get",
-            "solver",
-            "conductivity_scale",
-            "--session",
-            &session,
-        ])
-        .output()
-        .expect("param get");
-    assert_eq!(
-        String::from_utf8_lossy(&got.stdout).trim(),
-        "1.5",
-        "{}",
-        stderr_of(&got)
-    );
+    assert_eq!(solver_conductivity_scale(&session), "1.5");
 
     // Now the run starts: the test's node appears, the solver stops waiting.
     let tester = common::tester_node(&session, "tester");
@@ -572,15 +578,7 @@ resume = false
             sweep = sweep.display()
         ),
     );
-    let mut launcher = cardiotwin()
-        .arg("launch")
-        .arg(&file)
-        .arg("--live-view")
-        .arg(format!("127.0.0.1:{port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("launch");
+    let mut launcher = launch_with_live_view(&file, port);
     let mut fox = FoxClient::connect(port, Duration::from_secs(60));
     let deadline = Instant::now() + Duration::from_secs(30);
     while !fox.channels.contains_key("/cardiotwin/heart") {
@@ -722,15 +720,7 @@ fn foxglove_own_client_on_the_classic_protocol_watches_and_edits() {
     let session = format!("livev1{}", std::process::id());
     let port = free_port();
     let file = pipeline_launch(&session);
-    let mut launcher = cardiotwin()
-        .arg("launch")
-        .arg(&file)
-        .arg("--live-view")
-        .arg(format!("127.0.0.1:{port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("launch");
+    let mut launcher = launch_with_live_view(&file, port);
     let launch_log = launcher.stderr.take().map(|mut e| {
         std::thread::spawn(move || {
             let mut s = String::new();
@@ -810,23 +800,7 @@ fn foxglove_own_client_on_the_classic_protocol_watches_and_edits() {
     let set = wait_for("set", Duration::from_secs(30));
     assert_eq!(set["conductivity_scale"], 1.5, "{set}");
     // The node itself holds the new value.
-    let held = cardiotwin()
-        .args([
-            "param",
-            "get",
-            "solver",
-            "conductivity_scale",
-            "--session",
-            &session,
-        ])
-        .output()
-        .expect("param get");
-    assert_eq!(
-        String::from_utf8_lossy(&held.stdout).trim(),
-        "1.5",
-        "{}",
-        stderr_of(&held)
-    );
+    assert_eq!(solver_conductivity_scale(&session), "1.5");
     wait_for("subscribed", Duration::from_secs(30));
 
     // The run starts once the test's node appears.
