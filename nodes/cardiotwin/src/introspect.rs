@@ -10,21 +10,21 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::io::Write;
-use std::sync::Arc;
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use cardiotwin_msgs::vm_frame::VmFrameView;
 use cardiotwin_msgs::{
     ActivationMap, Anatomy, Cdr, Diagnosis, EcgBlock, ElectrodeSets, Header, Message, NodeStatus,
-    ParamAck, ParamChange, Params, Qos, SweepCommand, VmFrame, peek_schema,
+    ParamAck, ParamChange, Params, SweepCommand, VmFrame, peek_schema,
 };
-use cardiotwin_runtime::bus::{IceoryxTransport, RawSubscriber, Transport, ZenohTransport};
-use cardiotwin_runtime::{Bus, ShutdownFlag, TransportKind, ZenohArgs, ZenohConfig, ZenohMode};
+use cardiotwin_runtime::introspect::{
+    Feed, IoxNode, IoxService, Origin, PortCounter, iox_nodes, iox_services, is_tool_node,
+    open_feed,
+};
+use cardiotwin_runtime::{ShutdownFlag, TransportKind, ZenohArgs, ZenohConfig, ZenohMode};
 use serde::Serialize;
 use serde_json::{Value, json};
-use zenoh::Wait;
 
 /// The Zenoh endpoint tried when none is given: where `launch_configs/distributed.toml`'s
 /// anatomy node listens.
@@ -371,418 +371,6 @@ fn render(topic: &str, session: &str, index: u64, bytes: usize, msg: &Value) -> 
 }
 
 // ---------------------------------------------------------------------------------------
-// iceoryx2: the service and node lists.
-
-type Svc = iceoryx2::prelude::ipc_threadsafe::Service;
-
-/// One cardiotwin publish-subscribe service on this host.
-#[derive(Debug, Clone)]
-struct IoxService {
-    session: String,
-    topic: String,
-    qos: Qos,
-    /// The iceoryx2 nodes attached to the service.
-    node_ids: Vec<String>,
-}
-
-/// One iceoryx2 node on this host.
-#[derive(Debug, Clone)]
-struct IoxNode {
-    id: String,
-    name: String,
-    pid: Option<u32>,
-    liveliness: &'static str,
-}
-
-fn quiet_iceoryx() {
-    static QUIET: std::sync::Once = std::sync::Once::new();
-    QUIET.call_once(|| iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error));
-}
-
-fn split_key(key: &str) -> Option<(&str, &str)> {
-    let rest = key.strip_prefix("cardiotwin/")?;
-    let (session, topic) = rest.split_once('/')?;
-    (!session.is_empty() && !topic.is_empty() && !topic.contains('/')).then_some((session, topic))
-}
-
-fn iox_node_of(state: &iceoryx2::prelude::NodeState<Svc>) -> IoxNode {
-    use iceoryx2::node::NodeView;
-    use iceoryx2::prelude::NodeState;
-    let (liveliness, id, details) = match state {
-        NodeState::Alive(v) => ("alive", v.id().to_string(), v.details().clone()),
-        NodeState::Dead(v) => ("dead", v.id().to_string(), v.details().clone()),
-        NodeState::Inaccessible(id) => ("inaccessible", id.to_string(), None),
-        NodeState::Undefined(id) => ("undefined", id.to_string(), None),
-    };
-    IoxNode {
-        id,
-        name: details
-            .as_ref()
-            .map(|d| d.name().as_str().to_string())
-            .unwrap_or_default(),
-        pid: details
-            .as_ref()
-            .and_then(|d| u32::try_from(d.process_id().value()).ok()),
-        liveliness,
-    }
-}
-
-/// Every cardiotwin publish-subscribe service on this host, optionally of one session.
-fn iox_services(session: Option<&str>) -> anyhow::Result<Vec<IoxService>> {
-    use iceoryx2::prelude::{CallbackProgression, Config, Service};
-    use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
-    quiet_iceoryx();
-    let mut found = Vec::new();
-    Svc::list(Config::global_config(), |d| {
-        if let MessagingPattern::PublishSubscribe(ps) = d.static_details.messaging_pattern()
-            && let Some((s, t)) = split_key(d.static_details.name().as_str())
-            && session.is_none_or(|want| want == s)
-        {
-            found.push(IoxService {
-                session: s.to_string(),
-                topic: t.to_string(),
-                // The bus derives these settings from the message type's QoS (iox.rs).
-                qos: Qos {
-                    latched: ps.history_size() > 0,
-                    lossless: !ps.has_safe_overflow(),
-                    large: ps.subscriber_max_buffer_size() <= 4,
-                },
-                node_ids: d
-                    .dynamic_details
-                    .as_ref()
-                    .map(|dd| dd.nodes.iter().map(|n| iox_node_of(n).id).collect())
-                    .unwrap_or_default(),
-            });
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| anyhow::anyhow!("listing iceoryx2 services: {e}"))?;
-    found.sort_by(|a, b| (&a.session, &a.topic).cmp(&(&b.session, &b.topic)));
-    Ok(found)
-}
-
-/// Every iceoryx2 node on this host, alive or dead.
-fn iox_nodes() -> anyhow::Result<Vec<IoxNode>> {
-    use iceoryx2::prelude::{CallbackProgression, Config, Node};
-    quiet_iceoryx();
-    let mut nodes = Vec::new();
-    Node::<Svc>::list(Config::global_config(), |n| {
-        nodes.push(iox_node_of(&n));
-        CallbackProgression::Continue
-    })
-    .map_err(|e| anyhow::anyhow!("listing iceoryx2 nodes: {e}"))?;
-    Ok(nodes)
-}
-
-/// Publisher and subscriber counts of a service (opening it registers this tool's node).
-fn iox_port_counts(
-    node: &iceoryx2::prelude::Node<Svc>,
-    key: &str,
-) -> anyhow::Result<(usize, usize)> {
-    use iceoryx2::prelude::{Alignment, PortFactory, ServiceName};
-    let name = ServiceName::new(key).map_err(|e| anyhow::anyhow!("service name {key}: {e:?}"))?;
-    let align = Alignment::new(8).context("alignment 8")?;
-    let ps = node
-        .service_builder(&name)
-        .publish_subscribe::<[u8]>()
-        .payload_alignment(align)
-        .open()
-        .map_err(|e| anyhow::anyhow!("opening {key}: {e:?}"))?;
-    let d = ps.dynamic_config();
-    Ok((d.number_of_publishers(), d.number_of_subscribers()))
-}
-
-/// The iceoryx2 node name of this tool; excluded from node lists.
-fn tool_node_name() -> String {
-    format!("cardiotwin-introspect-{}", std::process::id())
-}
-
-fn is_tool_node(name: &str) -> bool {
-    name.starts_with("cardiotwin-introspect-")
-}
-
-// ---------------------------------------------------------------------------------------
-// A feed: payloads of the followed topics, whatever the transport.
-
-/// Where a payload came from.
-struct Origin<'a> {
-    session: &'a str,
-    topic: &'a str,
-    /// Answered by a latched topic's queryable (Zenoh) rather than published live.
-    replayed: bool,
-}
-
-type OnPayload<'c> = dyn FnMut(Origin<'_>, &[u8]) + 'c;
-
-struct IoxFollow {
-    session: String,
-    topic: String,
-    sub: Box<dyn RawSubscriber>,
-}
-
-/// iceoryx2: one subscriber per followed (session, topic), polled in turn.
-struct IoxFeed {
-    transport: Arc<dyn Transport>,
-    buses: HashMap<String, Bus>,
-    subs: Vec<IoxFollow>,
-    next: usize,
-}
-
-impl IoxFeed {
-    fn new() -> anyhow::Result<Self> {
-        let transport = IceoryxTransport::new(&tool_node_name())
-            .context("joining iceoryx2 (is /dev/shm writable?)")?;
-        Ok(Self {
-            transport: Arc::new(transport),
-            buses: HashMap::new(),
-            subs: Vec::new(),
-            next: 0,
-        })
-    }
-
-    fn follows(&self, session: &str, topic: &str) -> bool {
-        self.subs
-            .iter()
-            .any(|s| s.session == session && s.topic == topic)
-    }
-
-    fn follow(&mut self, s: &IoxService) -> anyhow::Result<()> {
-        if self.follows(&s.session, &s.topic) {
-            return Ok(());
-        }
-        let bus = match self.buses.get(&s.session) {
-            Some(b) => b.clone(),
-            None => {
-                let b = Bus::new(self.transport.clone(), &s.session, "introspect")?;
-                self.buses.insert(s.session.clone(), b.clone());
-                b
-            }
-        };
-        let sub = bus
-            .raw_subscriber(&s.topic, s.qos, 4096)
-            .with_context(|| format!("subscribing to cardiotwin/{}/{}", s.session, s.topic))?;
-        self.subs.push(IoxFollow {
-            session: s.session.clone(),
-            topic: s.topic.clone(),
-            sub,
-        });
-        Ok(())
-    }
-
-    fn unfollow_all(&mut self) {
-        self.subs.clear();
-    }
-
-    fn recv(&mut self, timeout: Duration, on: &mut OnPayload<'_>) -> anyhow::Result<bool> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            let n = self.subs.len();
-            if n == 1 {
-                let f = &mut self.subs[0];
-                let (session, topic) = (f.session.as_str(), f.topic.as_str());
-                let got = f.sub.recv_with(timeout, &mut |b| {
-                    on(
-                        Origin {
-                            session,
-                            topic,
-                            replayed: false,
-                        },
-                        b,
-                    );
-                })?;
-                return Ok(got);
-            }
-            for i in 0..n {
-                let k = (self.next + i) % n;
-                let f = &mut self.subs[k];
-                let (session, topic) = (f.session.as_str(), f.topic.as_str());
-                let got = f.sub.recv_with(Duration::ZERO, &mut |b| {
-                    on(
-                        Origin {
-                            session,
-                            topic,
-                            replayed: false,
-                        },
-                        b,
-                    );
-                })?;
-                if got {
-                    self.next = (k + 1) % n;
-                    return Ok(true);
-                }
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Ok(false);
-            }
-            std::thread::sleep(left.min(Duration::from_millis(2)));
-        }
-    }
-}
-
-struct ZenohItem {
-    key: String,
-    bytes: Vec<u8>,
-    replayed: bool,
-}
-
-/// Zenoh: subscribers and latched-topic queries on key expressions, into one queue.
-struct ZenohFeed {
-    transport: ZenohTransport,
-    tx: mpsc::Sender<ZenohItem>,
-    rx: mpsc::Receiver<ZenohItem>,
-    subs: Vec<zenoh::pubsub::Subscriber<()>>,
-    /// The last payload per key, to deliver a latched message once when the live sample and
-    /// the query's answer both arrive.
-    last: HashMap<String, (u64, bool)>,
-}
-
-fn hash_of(b: &[u8]) -> u64 {
-    use std::hash::{Hash, Hasher};
-    let mut h = std::collections::hash_map::DefaultHasher::new();
-    b.hash(&mut h);
-    h.finish()
-}
-
-impl ZenohFeed {
-    fn new(args: &BusArgs) -> anyhow::Result<Self> {
-        let cfg = args.zenoh();
-        let transport = ZenohTransport::open(&cfg).with_context(|| {
-            format!(
-                "could not reach a Zenoh node at {} (is a session running there? name one of \
-                 its endpoints with --zenoh-connect)",
-                cfg.connect.join(", ")
-            )
-        })?;
-        let (tx, rx) = mpsc::channel();
-        Ok(Self {
-            transport,
-            tx,
-            rx,
-            subs: Vec::new(),
-            last: HashMap::new(),
-        })
-    }
-
-    /// Follows `cardiotwin/<session|*>/<topic>` (topic may be a pattern such as `*`).
-    fn follow(&mut self, args: &BusArgs, topic: &str, query: bool) -> anyhow::Result<()> {
-        let key = format!(
-            "cardiotwin/{}/{topic}",
-            args.session.as_deref().unwrap_or("*")
-        );
-        let tx = self.tx.clone();
-        let sub = self
-            .transport
-            .session()
-            .declare_subscriber(key.clone())
-            .callback(move |s| {
-                let _ = tx.send(ZenohItem {
-                    key: s.key_expr().as_str().to_string(),
-                    bytes: s.payload().to_bytes().into_owned(),
-                    replayed: false,
-                });
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("zenoh: subscribing to {key}: {e}"))?;
-        self.subs.push(sub);
-        if query {
-            self.query(&key)?;
-        }
-        Ok(())
-    }
-
-    /// Asks the latched topics' queryables matching `key` for their last message.
-    fn query(&self, key: &str) -> anyhow::Result<()> {
-        let tx = self.tx.clone();
-        self.transport
-            .session()
-            .get(key)
-            .target(zenoh::query::QueryTarget::All)
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(Duration::from_secs(3))
-            .callback(move |reply| {
-                if let Ok(s) = reply.result() {
-                    let _ = tx.send(ZenohItem {
-                        key: s.key_expr().as_str().to_string(),
-                        bytes: s.payload().to_bytes().into_owned(),
-                        replayed: true,
-                    });
-                }
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("zenoh: querying {key}: {e}"))
-    }
-
-    fn recv(&mut self, timeout: Duration, on: &mut OnPayload<'_>) -> anyhow::Result<bool> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let item = match self.rx.recv_timeout(left) {
-                Ok(i) => i,
-                Err(mpsc::RecvTimeoutError::Timeout) => return Ok(false),
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    anyhow::bail!("zenoh: the session closed")
-                }
-            };
-            let h = hash_of(&item.bytes);
-            let dup = self
-                .last
-                .get(&item.key)
-                .is_some_and(|&(lh, lr)| lh == h && (lr || item.replayed));
-            self.last.insert(item.key.clone(), (h, item.replayed));
-            if dup {
-                continue;
-            }
-            let Some((session, topic)) = split_key(&item.key) else {
-                continue;
-            };
-            on(
-                Origin {
-                    session,
-                    topic,
-                    replayed: item.replayed,
-                },
-                &item.bytes,
-            );
-            return Ok(true);
-        }
-    }
-
-    fn close(self) {
-        drop(self.subs);
-        let _ = self.transport.close();
-    }
-}
-
-enum Feed {
-    Iox(IoxFeed),
-    Zenoh(ZenohFeed),
-}
-
-impl Feed {
-    fn recv(&mut self, timeout: Duration, on: &mut OnPayload<'_>) -> anyhow::Result<bool> {
-        match self {
-            Self::Iox(f) => f.recv(timeout, on),
-            Self::Zenoh(f) => f.recv(timeout, on),
-        }
-    }
-
-    fn close(self) {
-        if let Self::Zenoh(z) = self {
-            z.close();
-        }
-    }
-}
-
-/// Opens the feed for `args`, or says why there is nothing to look at (Zenoh unreachable).
-fn open_feed(args: &BusArgs) -> anyhow::Result<Feed> {
-    Ok(match args.transport {
-        TransportKind::Zenoh => Feed::Zenoh(ZenohFeed::new(args)?),
-        _ => Feed::Iox(IoxFeed::new()?),
-    })
-}
-
-// ---------------------------------------------------------------------------------------
 // node list
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -876,17 +464,18 @@ fn node_list(args: &NodeListArgs) -> anyhow::Result<i32> {
         }
         before = iox_services(session)?;
     }
-    let mut feed = match open_feed(&args.bus) {
-        Ok(f) => f,
-        Err(e) if args.bus.transport == TransportKind::Zenoh => {
-            return print_nodes(args, &sessions, &rows, window, Some(format!("{e:#}")));
-        }
-        Err(e) => return Err(e),
-    };
+    let mut feed =
+        match open_feed(args.bus.transport, &args.bus.zenoh()).map_err(anyhow::Error::from) {
+            Ok(f) => f,
+            Err(e) if args.bus.transport == TransportKind::Zenoh => {
+                return print_nodes(args, &sessions, &rows, window, Some(format!("{e:#}")));
+            }
+            Err(e) => return Err(e),
+        };
     note_iox_nodes(&before, &iox_nodes_by_id, &mut sessions, &mut rows);
     if let Feed::Zenoh(z) = &mut feed {
-        z.follow(&args.bus, "status", false)?;
-        z.follow(&args.bus, "params-$*", true)?;
+        z.follow(args.bus.session.as_deref(), "status", false)?;
+        z.follow(args.bus.session.as_deref(), "params-$*", true)?;
     }
     let mut last_refresh: Option<Instant> = None;
     loop {
@@ -1093,28 +682,20 @@ fn topic_list(args: &TopicListArgs) -> anyhow::Result<i32> {
     let session = args.bus.session.as_deref();
     let mut rows: BTreeMap<(String, String), TopicRow> = BTreeMap::new();
     let started = Instant::now();
-    let mut feed = match open_feed(&args.bus) {
-        Ok(f) => f,
-        Err(e) if args.bus.transport == TransportKind::Zenoh => {
-            return print_topics(args, &rows, window, Some(format!("{e:#}")));
-        }
-        Err(e) => return Err(e),
-    };
+    let mut feed =
+        match open_feed(args.bus.transport, &args.bus.zenoh()).map_err(anyhow::Error::from) {
+            Ok(f) => f,
+            Err(e) if args.bus.transport == TransportKind::Zenoh => {
+                return print_topics(args, &rows, window, Some(format!("{e:#}")));
+            }
+            Err(e) => return Err(e),
+        };
     let counter = match &feed {
-        Feed::Iox(_) => Some(
-            iceoryx2::prelude::NodeBuilder::new()
-                .name(
-                    &iceoryx2::prelude::NodeName::new(&tool_node_name())
-                        .map_err(|e| anyhow::anyhow!("naming an iceoryx2 node: {e:?}"))?,
-                )
-                .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
-                .create::<Svc>()
-                .map_err(|e| anyhow::anyhow!("creating an iceoryx2 node: {e}"))?,
-        ),
+        Feed::Iox(_) => Some(PortCounter::new()?),
         Feed::Zenoh(_) => None,
     };
     if let Feed::Zenoh(z) = &mut feed {
-        z.follow(&args.bus, "*", true)?;
+        z.follow(args.bus.session.as_deref(), "*", true)?;
     }
     let mut last_refresh: Option<Instant> = None;
     while started.elapsed() < window {
@@ -1136,7 +717,7 @@ fn topic_list(args: &TopicListArgs) -> anyhow::Result<i32> {
                         ..TopicRow::default()
                     });
                 // Counted before this tool subscribes, so its own subscriber is not counted.
-                match iox_port_counts(node, &key) {
+                match node.counts(&key) {
                     Ok((p, sub)) => {
                         row.publishers = Some(p);
                         row.subscribers = Some(sub);
@@ -1281,7 +862,7 @@ fn human_bytes(b: usize) -> String {
 fn follow_topic(args: &BusArgs, topic: &str, timeout: Duration) -> anyhow::Result<Option<Feed>> {
     args.check()?;
     cardiotwin_runtime::bus::check_name(topic).context("topic")?;
-    let mut feed = match open_feed(args) {
+    let mut feed = match open_feed(args.transport, &args.zenoh()).map_err(anyhow::Error::from) {
         Ok(f) => f,
         Err(e) => {
             eprintln!(
@@ -1293,7 +874,7 @@ fn follow_topic(args: &BusArgs, topic: &str, timeout: Duration) -> anyhow::Resul
     };
     match &mut feed {
         Feed::Zenoh(z) => {
-            z.follow(args, topic, true)?;
+            z.follow(args.session.as_deref(), topic, true)?;
         }
         Feed::Iox(iox) => {
             let started = Instant::now();
@@ -1593,7 +1174,13 @@ mod tests {
             Some(("a-b".to_string(), "solver"))
         );
         assert_eq!(split_iox_name("zzz", &sessions), None);
-        assert_eq!(split_key("cardiotwin/s1/vm"), Some(("s1", "vm")));
-        assert_eq!(split_key("other/s1/vm"), None);
+        assert_eq!(
+            cardiotwin_runtime::introspect::split_key("cardiotwin/s1/vm"),
+            Some(("s1", "vm"))
+        );
+        assert_eq!(
+            cardiotwin_runtime::introspect::split_key("other/s1/vm"),
+            None
+        );
     }
 }

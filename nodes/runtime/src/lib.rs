@@ -2,6 +2,7 @@
 //! parameters, the node context (status, shutdown) and the options every node shares.
 
 pub mod bus;
+pub mod introspect;
 pub mod node;
 pub mod param_client;
 pub mod params;
