@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::conductivity::Conductivity;
 use crate::error::SolverError;
-use crate::ionic::Scenario;
+use crate::ionic::CellCondition;
 use crate::mesh::{CellType, VoxelMesh};
 use crate::monodomain::{CellModelKind, MonodomainConfig, Simulation};
 use crate::single_cell::{CellSpec, PrepaceCache};
@@ -64,13 +64,13 @@ pub trait TissueSolver: Send + std::fmt::Debug {
     fn time_ms(&self) -> f64;
     /// Steps taken so far.
     fn steps(&self) -> u64;
-    /// The distinct (cell type, scenario) classes present in the tissue.
-    fn cell_classes(&self) -> Vec<(CellType, Scenario)>;
+    /// The distinct (cell type, condition) classes present in the tissue.
+    fn cell_classes(&self) -> Vec<(CellType, CellCondition)>;
     /// Sets every cell of this class to state `y` (V first, mV); returns how many cells.
     fn set_cell_state(
         &mut self,
         cell_type: CellType,
-        scenario: Scenario,
+        condition: CellCondition,
         y: &[f64],
     ) -> Result<usize, SolverError>;
     /// Steps until `time_ms() >= t_ms` (to within half a step).
@@ -111,7 +111,7 @@ pub trait TissueSolver: Send + std::fmt::Debug {
         )))
     }
 
-    /// Sets every (cell type, scenario) class of the tissue to its pre-paced steady state from
+    /// Sets every (cell type, condition) class of the tissue to its pre-paced steady state from
     /// `cache`, pacing missing entries (`beats` at `bcl_ms`, single-cell step `dt_ms`, IKs
     /// unscaled). Returns the number of cells set. Call before the first step.
     fn start_from_steady_state(
@@ -122,16 +122,16 @@ pub trait TissueSolver: Send + std::fmt::Debug {
         dt_ms: f64,
     ) -> Result<usize, SolverError> {
         let mut total = 0;
-        for (cell_type, scenario) in self.cell_classes() {
+        for (cell_type, condition) in self.cell_classes() {
             let spec = CellSpec {
                 model: self.model(),
                 cell_type,
             };
             let state = cache
-                .get_or_pace(spec, scenario, bcl_ms, beats, dt_ms)?
+                .get_or_pace(spec, condition, bcl_ms, beats, dt_ms)?
                 .state
                 .clone();
-            total += self.set_cell_state(cell_type, scenario, &state)?;
+            total += self.set_cell_state(cell_type, condition, &state)?;
         }
         Ok(total)
     }
@@ -166,17 +166,17 @@ impl TissueSolver for Simulation {
         Simulation::steps(self)
     }
 
-    fn cell_classes(&self) -> Vec<(CellType, Scenario)> {
+    fn cell_classes(&self) -> Vec<(CellType, CellCondition)> {
         Simulation::cell_classes(self)
     }
 
     fn set_cell_state(
         &mut self,
         cell_type: CellType,
-        scenario: Scenario,
+        condition: CellCondition,
         y: &[f64],
     ) -> Result<usize, SolverError> {
-        Simulation::set_cell_state(self, cell_type, scenario, y)
+        Simulation::set_cell_state(self, cell_type, condition, y)
     }
 
     fn advance_to(&mut self, t_ms: f64) -> Result<(), SolverError> {

@@ -34,8 +34,8 @@ pub enum SolverError {
     ThreadPool { threads: usize, reason: String },
     #[error("unknown cell model `{0}` (expected ms, tt06-endo|mid|epi, torord-endo|mid|epi)")]
     UnknownModel(String),
-    #[error("unknown scenario `{0}` (expected healthy, ischemia, border, infarct)")]
-    UnknownScenario(String),
+    #[error("unknown cell condition `{0}` (expected healthy, ischemia, border, infarct)")]
+    UnknownCellCondition(String),
     #[error("state vector has {got} values, the model has {expected} states")]
     StateLength { got: usize, expected: usize },
     #[error("the cell did not produce an action potential on the last beat")]

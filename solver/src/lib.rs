@@ -28,7 +28,7 @@ pub use backend::{BackendKind, TissueSolver};
 pub use conductivity::Conductivity;
 pub use diffusion::{DiffusionOperator, DiffusionScheme};
 pub use error::SolverError;
-pub use ionic::{CellModel, Scenario};
+pub use ionic::{CellCondition, CellModel};
 pub use mesh::{CellType, MeshError, NO_NEIGHBOUR, VoxelMesh, Zone};
 pub use monodomain::{
     CellModelKind, MonodomainConfig, OdeBenchReport, Simulation, TissueStage, bench_ode,

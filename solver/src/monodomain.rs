@@ -11,7 +11,7 @@ use crate::conductivity::Conductivity;
 use crate::diffusion::{CHUNK, CgWorkspace, DiffusionOperator, DiffusionScheme};
 use crate::error::SolverError;
 use crate::ionic::{
-    CellModel, LANES, MAX_STATES, MitchellSchaeffer, STATE_FLOOR, Scenario, SoaStates,
+    CellCondition, CellModel, LANES, MAX_STATES, MitchellSchaeffer, STATE_FLOOR, SoaStates,
     TenTusscher2006, ToRORd,
 };
 use crate::mesh::{CellType, VoxelMesh, Zone};
@@ -53,7 +53,7 @@ pub const FLUSH_EVERY_STEPS: u64 = 64;
 /// sparse product); beyond, backward Euler with conjugate gradients is cheaper.
 pub const MAX_EXPLICIT_SUBSTEPS: u32 = 4;
 
-/// Disease stage of the whole tissue; with the mesh zones it picks each cell's [`Scenario`]:
+/// Disease stage of the whole tissue; with the mesh zones it picks each cell's [`CellCondition`]:
 /// in acute ischemia the border zone and core are both ischemic (paper, Methods).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
 pub enum TissueStage {
@@ -64,12 +64,12 @@ pub enum TissueStage {
 }
 
 impl TissueStage {
-    pub fn scenario(self, zone: Zone) -> Scenario {
+    pub fn condition(self, zone: Zone) -> CellCondition {
         match (self, zone) {
-            (_, Zone::Healthy) | (Self::Healthy, _) => Scenario::Healthy,
-            (Self::AcuteIschemia, _) => Scenario::Ischemia,
-            (Self::Infarct, Zone::BorderZone) => Scenario::BorderZone,
-            (Self::Infarct, Zone::InfarctCore) => Scenario::Infarct,
+            (_, Zone::Healthy) | (Self::Healthy, _) => CellCondition::Healthy,
+            (Self::AcuteIschemia, _) => CellCondition::Ischemia,
+            (Self::Infarct, Zone::BorderZone) => CellCondition::BorderZone,
+            (Self::Infarct, Zone::InfarctCore) => CellCondition::Infarct,
         }
     }
 }
@@ -125,7 +125,7 @@ struct Track {
 struct Tissue<M: CellModel> {
     model: M,
     params: Vec<M::Params>,
-    keys: Vec<(CellType, Scenario)>,
+    keys: Vec<(CellType, CellCondition)>,
     param_index: Vec<u8>,
     iks: Vec<f32>,
     states: SoaStates,
@@ -193,9 +193,9 @@ impl<M: CellModel> Tissue<M> {
             .map_or(c, |m| m.cells.position[c] as usize)
     }
 
-    /// Overwrites every cell of (cell type, scenario) with the state `y` (e.g. a cached
+    /// Overwrites every cell of (cell type, condition) with the state `y` (e.g. a cached
     /// pre-paced steady state).
-    fn set_state(&mut self, key: (CellType, Scenario), y: &[f64], v: &mut [f64]) -> usize {
+    fn set_state(&mut self, key: (CellType, CellCondition), y: &[f64], v: &mut [f64]) -> usize {
         let Some(idx) = self.keys.iter().position(|k| *k == key) else {
             return 0;
         };
@@ -379,16 +379,16 @@ pub fn reconfigure(
     Ok((config, op))
 }
 
-/// The distinct (cell type, scenario) classes of a tissue in order of first appearance, and
+/// The distinct (cell type, condition) classes of a tissue in order of first appearance, and
 /// each cell's index into them: one parameter set per class.
 pub fn classify_cells(
     mesh: &VoxelMesh,
     stage: TissueStage,
-) -> (Vec<(CellType, Scenario)>, Vec<u8>) {
-    let mut keys: Vec<(CellType, Scenario)> = Vec::new();
+) -> (Vec<(CellType, CellCondition)>, Vec<u8>) {
+    let mut keys: Vec<(CellType, CellCondition)> = Vec::new();
     let mut param_index = Vec::with_capacity(mesh.len());
     for c in 0..mesh.len() {
-        let key = (mesh.cell_type[c], stage.scenario(mesh.zone[c]));
+        let key = (mesh.cell_type[c], stage.condition(mesh.zone[c]));
         let idx = keys.iter().position(|k| *k == key).unwrap_or_else(|| {
             keys.push(key);
             keys.len() - 1
@@ -538,12 +538,12 @@ impl Simulation {
         })
     }
 
-    /// Sets every cell of this cell type and scenario to state `y` (V first, mV), e.g. a
+    /// Sets every cell of this cell type and condition to state `y` (V first, mV), e.g. a
     /// pre-paced steady state; returns how many cells were set. Call before the first step.
     pub fn set_cell_state(
         &mut self,
         cell_type: CellType,
-        scenario: Scenario,
+        condition: CellCondition,
         y: &[f64],
     ) -> Result<usize, SolverError> {
         let expected = self.n_states();
@@ -554,7 +554,7 @@ impl Simulation {
             });
         }
         let v = &mut self.v;
-        let count = with_tissue!(&mut self.tissue, t => t.set_state((cell_type, scenario), y, v));
+        let count = with_tissue!(&mut self.tissue, t => t.set_state((cell_type, condition), y, v));
         for (tr, &x) in self.track.iter_mut().zip(&self.v) {
             *tr = Track {
                 v_prev: x,
@@ -591,8 +591,8 @@ impl Simulation {
         with_tissue!(&self.tissue, t => t.cell_state(c, v, y));
     }
 
-    /// The distinct (cell type, scenario) classes present in the tissue.
-    pub fn cell_classes(&self) -> Vec<(CellType, Scenario)> {
+    /// The distinct (cell type, condition) classes present in the tissue.
+    pub fn cell_classes(&self) -> Vec<(CellType, CellCondition)> {
         with_tissue!(&self.tissue, t => t.keys.clone())
     }
 

@@ -1,11 +1,13 @@
 //! Single-cell pacing: biomarkers of the last beat, and pre-paced steady states cached by
-//! model, cell type, scenario and cycle length so tissue runs start from steady state.
+//! model, cell type, condition and cycle length so tissue runs start from steady state.
 //! The cache serialises (serde); keeping it on disk is the caller's business.
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::SolverError;
-use crate::ionic::{CellModel, MAX_STATES, MitchellSchaeffer, Scenario, TenTusscher2006, ToRORd};
+use crate::ionic::{
+    CellCondition, CellModel, MAX_STATES, MitchellSchaeffer, TenTusscher2006, ToRORd,
+};
 use crate::mesh::CellType;
 use crate::monodomain::CellModelKind;
 
@@ -235,13 +237,13 @@ pub fn biomarkers(trace: &CellTrace) -> Result<CellReport, SolverError> {
 fn run_model<M: CellModel>(
     model: M,
     spec: CellSpec,
-    scenario: Scenario,
+    condition: CellCondition,
     protocol: (f64, u32, f64),
     initial: Option<&[f64]>,
     trace: Option<&mut CellTrace>,
 ) -> Result<Vec<f64>, SolverError> {
     check_protocol(protocol.0, protocol.1, protocol.2, model.max_dt_ms())?;
-    let p = model.params(spec.cell_type, scenario);
+    let p = model.params(spec.cell_type, condition);
     let mut y = vec![0.0; M::N_STATES.max(1)];
     match initial {
         Some(s) if s.len() == M::N_STATES => y.copy_from_slice(s),
@@ -269,7 +271,7 @@ fn run_model<M: CellModel>(
 /// end of the last beat, recording that beat into `trace` when given.
 pub fn pace_cell(
     spec: CellSpec,
-    scenario: Scenario,
+    condition: CellCondition,
     bcl_ms: f64,
     beats: u32,
     dt_ms: f64,
@@ -281,15 +283,15 @@ pub fn pace_cell(
         CellModelKind::MitchellSchaeffer => run_model(
             MitchellSchaeffer::default(),
             spec,
-            scenario,
+            condition,
             protocol,
             initial,
             trace,
         ),
         CellModelKind::TenTusscher2006 => {
-            run_model(TenTusscher2006, spec, scenario, protocol, initial, trace)
+            run_model(TenTusscher2006, spec, condition, protocol, initial, trace)
         }
-        CellModelKind::ToRORd => run_model(ToRORd, spec, scenario, protocol, initial, trace),
+        CellModelKind::ToRORd => run_model(ToRORd, spec, condition, protocol, initial, trace),
     }
 }
 
@@ -297,18 +299,18 @@ pub fn pace_cell(
 /// last beat.
 pub fn run_single_cell(
     spec: CellSpec,
-    scenario: Scenario,
+    condition: CellCondition,
     bcl_ms: f64,
     beats: u32,
     dt_ms: f64,
 ) -> Result<CellReport, SolverError> {
-    run_single_cell_from(spec, scenario, bcl_ms, beats, dt_ms, None)
+    run_single_cell_from(spec, condition, bcl_ms, beats, dt_ms, None)
 }
 
 /// As [`run_single_cell`], starting from a given state (e.g. a cached steady state).
 pub fn run_single_cell_from(
     spec: CellSpec,
-    scenario: Scenario,
+    condition: CellCondition,
     bcl_ms: f64,
     beats: u32,
     dt_ms: f64,
@@ -317,7 +319,7 @@ pub fn run_single_cell_from(
     let mut trace = CellTrace::default();
     pace_cell(
         spec,
-        scenario,
+        condition,
         bcl_ms,
         beats,
         dt_ms,
@@ -333,7 +335,9 @@ pub fn run_single_cell_from(
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PrepacedState {
     pub spec: CellSpec,
-    pub scenario: Scenario,
+    /// `scenario` in caches written before the rename.
+    #[serde(alias = "scenario")]
+    pub condition: CellCondition,
     pub bcl_ms: f64,
     pub beats: u32,
     pub dt_ms: f64,
@@ -341,7 +345,7 @@ pub struct PrepacedState {
     pub state: Vec<f64>,
 }
 
-/// In-memory cache of pre-paced states keyed by (spec, scenario, bcl). An entry paced with at
+/// In-memory cache of pre-paced states keyed by (spec, condition, bcl). An entry paced with at
 /// least as many beats at the same dt satisfies a request.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct PrepaceCache {
@@ -349,10 +353,15 @@ pub struct PrepaceCache {
 }
 
 impl PrepaceCache {
-    pub fn get(&self, spec: CellSpec, scenario: Scenario, bcl_ms: f64) -> Option<&PrepacedState> {
+    pub fn get(
+        &self,
+        spec: CellSpec,
+        condition: CellCondition,
+        bcl_ms: f64,
+    ) -> Option<&PrepacedState> {
         self.entries
             .iter()
-            .find(|e| e.spec == spec && e.scenario == scenario && e.bcl_ms == bcl_ms)
+            .find(|e| e.spec == spec && e.condition == condition && e.bcl_ms == bcl_ms)
     }
 
     /// The cached state, pacing (and storing) it first when absent or paced with fewer beats
@@ -360,7 +369,7 @@ impl PrepaceCache {
     pub fn get_or_pace(
         &mut self,
         spec: CellSpec,
-        scenario: Scenario,
+        condition: CellCondition,
         bcl_ms: f64,
         beats: u32,
         dt_ms: f64,
@@ -368,14 +377,14 @@ impl PrepaceCache {
         let pos = self
             .entries
             .iter()
-            .position(|e| e.spec == spec && e.scenario == scenario && e.bcl_ms == bcl_ms);
+            .position(|e| e.spec == spec && e.condition == condition && e.bcl_ms == bcl_ms);
         let fresh =
             pos.is_some_and(|i| self.entries[i].beats >= beats && self.entries[i].dt_ms == dt_ms);
         if !fresh {
-            let state = pace_cell(spec, scenario, bcl_ms, beats, dt_ms, None, None)?;
+            let state = pace_cell(spec, condition, bcl_ms, beats, dt_ms, None, None)?;
             let entry = PrepacedState {
                 spec,
-                scenario,
+                condition,
                 bcl_ms,
                 beats,
                 dt_ms,
@@ -424,7 +433,7 @@ mod tests {
     #[test]
     fn tt06_epi_steady_state_matches_reference() {
         let spec: CellSpec = "tt06-epi".parse().expect("spec");
-        let r = run_single_cell(spec, Scenario::Healthy, 1000.0, 30, 0.02).expect("runs");
+        let r = run_single_cell(spec, CellCondition::Healthy, 1000.0, 30, 0.02).expect("runs");
         eprintln!(
             "tt06-epi apd90 {:.1} apd50 {:.1} rmp {:.2} vpeak {:.1} dvdt {:.0} cai {:.0}..{:.0} nM",
             r.apd90_ms,
@@ -464,14 +473,14 @@ mod tests {
         let spec: CellSpec = "ms".parse().expect("spec");
         let mut cache = PrepaceCache::default();
         let a = cache
-            .get_or_pace(spec, Scenario::Healthy, 500.0, 3, 0.05)
+            .get_or_pace(spec, CellCondition::Healthy, 500.0, 3, 0.05)
             .expect("paced")
             .clone();
         let json = serde_json::to_string(&cache).expect("ser");
         let mut back: PrepaceCache = serde_json::from_str(&json).expect("de");
         assert_eq!(back, cache);
         let b = back
-            .get_or_pace(spec, Scenario::Healthy, 500.0, 2, 0.05)
+            .get_or_pace(spec, CellCondition::Healthy, 500.0, 2, 0.05)
             .expect("cached")
             .clone();
         assert_eq!(a, b);
@@ -499,9 +508,9 @@ mod tests {
 mod torord_tests {
     use super::*;
 
-    fn apd(spec: &str, scenario: Scenario) -> CellReport {
+    fn apd(spec: &str, condition: CellCondition) -> CellReport {
         let spec: CellSpec = spec.parse().expect("spec");
-        run_single_cell(spec, scenario, 1000.0, 20, 0.02).expect("runs")
+        run_single_cell(spec, condition, 1000.0, 20, 0.02).expect("runs")
     }
 
     /// ToR-ORd 1 Hz APD90 vs docs/science.md's (computed, 200 beats, fkatp CellML): endo 271, mid
@@ -511,9 +520,9 @@ mod torord_tests {
     /// RMP. Ranking mid > endo > epi.
     #[test]
     fn torord_apd90_by_cell_type_matches_reference_and_ranks() {
-        let endo = apd("torord-endo", Scenario::Healthy);
-        let mid = apd("torord-mid", Scenario::Healthy);
-        let epi = apd("torord-epi", Scenario::Healthy);
+        let endo = apd("torord-endo", CellCondition::Healthy);
+        let mid = apd("torord-mid", CellCondition::Healthy);
+        let epi = apd("torord-epi", CellCondition::Healthy);
         eprintln!(
             "torord apd90 endo {:.1} mid {:.1} epi {:.1}",
             endo.apd90_ms, mid.apd90_ms, epi.apd90_ms
@@ -534,10 +543,10 @@ mod torord_tests {
     /// near -89 mV; the border zone sits between.
     #[test]
     fn torord_remodelling_shortens_in_ischemia_and_prolongs_in_infarct() {
-        let healthy = apd("torord-endo", Scenario::Healthy);
-        let isch = apd("torord-endo", Scenario::Ischemia);
-        let bz = apd("torord-endo", Scenario::BorderZone);
-        let inf = apd("torord-endo", Scenario::Infarct);
+        let healthy = apd("torord-endo", CellCondition::Healthy);
+        let isch = apd("torord-endo", CellCondition::Ischemia);
+        let bz = apd("torord-endo", CellCondition::BorderZone);
+        let inf = apd("torord-endo", CellCondition::Infarct);
         eprintln!(
             "torord endo apd90 healthy {:.0} ischemia {:.0} bz {:.0} infarct {:.0}; rmp {:.1} / {:.1}",
             healthy.apd90_ms, isch.apd90_ms, bz.apd90_ms, inf.apd90_ms, healthy.rmp_mv, isch.rmp_mv

@@ -5,18 +5,18 @@
 //! must agree bit for bit, whichever instruction set the block step picked at run time.
 
 use cardiotwin_solver::CellType;
-use cardiotwin_solver::ionic::{CellModel, LANES, Scenario, TenTusscher2006, ToRORd};
+use cardiotwin_solver::ionic::{CellCondition, CellModel, LANES, TenTusscher2006, ToRORd};
 
 fn check<M: CellModel>(model: &M, stim_amp: f64) {
     let dt = 0.02;
     let table = model.table(dt);
     let n_s = M::N_STATES;
     let keys = [
-        (CellType::Endo, Scenario::Healthy),
-        (CellType::Mid, Scenario::Healthy),
-        (CellType::Epi, Scenario::Healthy),
-        (CellType::Endo, Scenario::Ischemia),
-        (CellType::Epi, Scenario::BorderZone),
+        (CellType::Endo, CellCondition::Healthy),
+        (CellType::Mid, CellCondition::Healthy),
+        (CellType::Epi, CellCondition::Healthy),
+        (CellType::Endo, CellCondition::Ischemia),
+        (CellType::Epi, CellCondition::BorderZone),
     ];
     let params: Vec<M::Params> = keys.iter().map(|&(t, s)| model.params(t, s)).collect();
     // A full block and a partial one.

@@ -7,7 +7,7 @@
 //! constant or term shows up at 1e-4 or more.
 
 use cardiotwin_solver::CellType;
-use cardiotwin_solver::ionic::{CellModel, Scenario, TenTusscher2006, ToRORd};
+use cardiotwin_solver::ionic::{CellCondition, CellModel, TenTusscher2006, ToRORd};
 
 struct Sample {
     t_ms: f64,
@@ -87,7 +87,7 @@ fn check<M: CellModel>(model: &M, p: &M::Params, file: &str, order: &[usize]) {
 #[test]
 fn tt06_epi_rhs_matches_chaste_cellml() {
     let m = TenTusscher2006;
-    let p = m.params(CellType::Epi, Scenario::Healthy);
+    let p = m.params(CellType::Epi, CellCondition::Healthy);
     // Same state order as the CellML.
     let order: Vec<usize> = (0..19).collect();
     check(&m, &p, "tt06_epi.json", &order);
@@ -116,7 +116,7 @@ fn torord_rhs_matches_authors_cellml_for_each_cell_type() {
         (CellType::Epi, "torord_epi.json"),
         (CellType::Mid, "torord_mid.json"),
     ] {
-        let p = m.params(ty, Scenario::Healthy);
+        let p = m.params(ty, CellCondition::Healthy);
         check(&m, &p, file, &torord_order(file));
     }
 }
@@ -126,7 +126,7 @@ fn torord_rhs_matches_authors_cellml_for_each_cell_type() {
 #[test]
 fn torord_ischemia_rhs_matches_cellml_with_table2_overrides() {
     let m = ToRORd;
-    let p = m.params(CellType::Endo, Scenario::Ischemia);
+    let p = m.params(CellType::Endo, CellCondition::Ischemia);
     let file = "torord_endo_ischemia.json";
     check(&m, &p, file, &torord_order(file));
 }
@@ -137,7 +137,7 @@ fn torord_ischemia_rhs_matches_cellml_with_table2_overrides() {
 #[test]
 fn torord_infarct_rhs_matches_cellml_with_table2_overrides() {
     let m = ToRORd;
-    let mut p = m.params(CellType::Mid, Scenario::Infarct);
+    let mut p = m.params(CellType::Mid, CellCondition::Infarct);
     p.tau_relp_scale = 1.0;
     let file = "torord_mid_infarct.json";
     check(&m, &p, file, &torord_order(file));

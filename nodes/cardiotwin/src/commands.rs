@@ -4,7 +4,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cardiotwin_solver::{CellSpec, Scenario};
+use cardiotwin_solver::{CellCondition, CellSpec};
 
 #[derive(Debug, clap::Subcommand)]
 pub enum BenchCommand {
@@ -49,9 +49,10 @@ pub struct CellArgs {
     /// ms, tt06-endo, tt06-mid, tt06-epi, torord-endo, torord-mid or torord-epi.
     #[arg(long)]
     pub model: String,
-    /// healthy, ischemia, border or infarct.
-    #[arg(long, default_value = "healthy")]
-    pub scenario: String,
+    /// The cell's condition: healthy, ischemia, border or infarct (supplement Table 2's
+    /// remodelling; `--scenario` is the older name).
+    #[arg(long, alias = "scenario", default_value = "healthy")]
+    pub condition: String,
     /// Basic cycle length, ms.
     #[arg(long, default_value_t = 1000.0)]
     pub bcl: f64,
@@ -97,11 +98,11 @@ pub fn cell(a: &CellArgs) -> anyhow::Result<i32> {
         .model
         .parse()
         .with_context(|| format!("--model {}", a.model))?;
-    let scenario: Scenario = a
-        .scenario
+    let condition: CellCondition = a
+        .condition
         .parse()
-        .with_context(|| format!("--scenario {}", a.scenario))?;
-    let report = cardiotwin_solver::run_single_cell(spec, scenario, a.bcl, a.beats, a.dt)
+        .with_context(|| format!("--condition {}", a.condition))?;
+    let report = cardiotwin_solver::run_single_cell(spec, condition, a.bcl, a.beats, a.dt)
         .context("pacing the cell")?;
     if let Some(path) = &a.trace {
         let mut f = std::io::BufWriter::new(
@@ -127,7 +128,7 @@ pub fn cell(a: &CellArgs) -> anyhow::Result<i32> {
     } else {
         println!(
             "{} ({}) after {} beats at {} ms:",
-            a.model, a.scenario, a.beats, a.bcl
+            a.model, a.condition, a.beats, a.bcl
         );
         if let Some(o) = json.as_object() {
             for (k, v) in o {

@@ -62,7 +62,7 @@ pub fn save(path: &Path, cache: &PrepaceCache) -> Result<(), NodeError> {
     for e in &cache.entries {
         merged
             .entries
-            .retain(|o| !(o.spec == e.spec && o.scenario == e.scenario && o.bcl_ms == e.bcl_ms));
+            .retain(|o| !(o.spec == e.spec && o.condition == e.condition && o.bcl_ms == e.bcl_ms));
         merged.entries.push(e.clone());
     }
     let json = serde_json::to_vec(&merged).map_err(|e| NodeError::Compute(e.to_string()))?;
@@ -74,7 +74,7 @@ pub fn save(path: &Path, cache: &PrepaceCache) -> Result<(), NodeError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cardiotwin_solver::ionic::Scenario;
+    use cardiotwin_solver::ionic::CellCondition;
     use cardiotwin_solver::mesh::CellType;
     use cardiotwin_solver::monodomain::CellModelKind;
     use cardiotwin_solver::single_cell::CellSpec;
@@ -91,11 +91,11 @@ mod tests {
             model: CellModelKind::MitchellSchaeffer,
             cell_type: CellType::Endo,
         };
-        a.get_or_pace(spec, Scenario::Healthy, 500.0, 2, 0.05)
+        a.get_or_pace(spec, CellCondition::Healthy, 500.0, 2, 0.05)
             .expect("paces");
         save(&path, &a).expect("saves");
         let mut b = PrepaceCache::default();
-        b.get_or_pace(spec, Scenario::Healthy, 600.0, 2, 0.05)
+        b.get_or_pace(spec, CellCondition::Healthy, 600.0, 2, 0.05)
             .expect("paces");
         save(&path, &b).expect("saves");
         let both = load(&path);
@@ -104,7 +104,7 @@ mod tests {
             2,
             "the second save kept the first entry"
         );
-        assert!(both.get(spec, Scenario::Healthy, 500.0).is_some());
+        assert!(both.get(spec, CellCondition::Healthy, 500.0).is_some());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

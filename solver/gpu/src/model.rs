@@ -6,7 +6,7 @@ use cardiotwin_solver::ionic::table::VoltageTable;
 use cardiotwin_solver::ionic::tentusscher2006::Tt06Params;
 use cardiotwin_solver::ionic::torord::TorordParams;
 use cardiotwin_solver::ionic::{CellModel, MitchellSchaeffer, TenTusscher2006, ToRORd};
-use cardiotwin_solver::{CellModelKind, CellType, Scenario};
+use cardiotwin_solver::{CellCondition, CellModelKind, CellType};
 
 /// Rows before the model's: V (hi, lo), the diffusion rate, the IKs multiplier and the
 /// activation tracking (see `kernels.wgsl`).
@@ -152,7 +152,7 @@ fn torord_params(p: &TorordParams) -> Vec<f32> {
 fn build<M: CellModel>(
     kind: CellModelKind,
     model: &M,
-    classes: &[(CellType, Scenario)],
+    classes: &[(CellType, CellCondition)],
     source: &'static str,
     to_f32: impl Fn(&M::Params) -> Vec<f32>,
     table: (u32, u32, f32, f32, Vec<f32>),
@@ -181,7 +181,7 @@ fn build<M: CellModel>(
 }
 
 impl DeviceModel {
-    pub fn new(kind: CellModelKind, classes: &[(CellType, Scenario)], dt_ms: f64) -> Self {
+    pub fn new(kind: CellModelKind, classes: &[(CellType, CellCondition)], dt_ms: f64) -> Self {
         match kind {
             CellModelKind::MitchellSchaeffer => build(
                 kind,

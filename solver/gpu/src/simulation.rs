@@ -4,8 +4,8 @@ use std::collections::HashMap;
 
 use cardiotwin_solver::monodomain::{check_setup, classify_cells, explicit_substeps, reconfigure};
 use cardiotwin_solver::{
-    BackendKind, CellModelKind, CellType, Conductivity, DiffusionOperator, DiffusionScheme,
-    MonodomainConfig, Scenario, SolverError, Stimulus, TissueSolver, VoxelMesh,
+    BackendKind, CellCondition, CellModelKind, CellType, Conductivity, DiffusionOperator,
+    DiffusionScheme, MonodomainConfig, SolverError, Stimulus, TissueSolver, VoxelMesh,
 };
 use wgpu::util::DeviceExt;
 
@@ -85,7 +85,7 @@ pub struct GpuSimulation {
     options: GpuOptions,
     n: u32,
     model: DeviceModel,
-    keys: Vec<(CellType, Scenario)>,
+    keys: Vec<(CellType, CellCondition)>,
     param_index: Vec<u8>,
     stimuli: Vec<Stimulus>,
     /// Stimulus indices of each stimulus group (group 0: none).
@@ -1139,14 +1139,14 @@ impl TissueSolver for GpuSimulation {
         self.steps
     }
 
-    fn cell_classes(&self) -> Vec<(CellType, Scenario)> {
+    fn cell_classes(&self) -> Vec<(CellType, CellCondition)> {
         self.keys.clone()
     }
 
     fn set_cell_state(
         &mut self,
         cell_type: CellType,
-        scenario: Scenario,
+        condition: CellCondition,
         y: &[f64],
     ) -> Result<usize, SolverError> {
         let expected = self.model.rows.len();
@@ -1156,7 +1156,7 @@ impl TissueSolver for GpuSimulation {
                 expected,
             });
         }
-        let Some(idx) = self.keys.iter().position(|k| *k == (cell_type, scenario)) else {
+        let Some(idx) = self.keys.iter().position(|k| *k == (cell_type, condition)) else {
             return Ok(0);
         };
         let nu = self.n as usize;

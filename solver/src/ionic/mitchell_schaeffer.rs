@@ -4,7 +4,7 @@
 //! -85 mV and the peak (u ~ 0.95) about +10 mV; the stimulus (mV/ms) enters as `du/dt += s/100`.
 //! Time constants are the paper's, in ms.
 
-use super::{CellModel, Scenario};
+use super::{CellCondition, CellModel};
 use crate::mesh::CellType;
 
 /// Resting potential and span of the u -> mV map.
@@ -20,7 +20,7 @@ pub struct MsParams {
     pub u_gate: f64,
 }
 
-/// Mitchell-Schaeffer has no cell types or scenarios; one parameter set for all cells.
+/// Mitchell-Schaeffer has no cell types or conditions; one parameter set for all cells.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MitchellSchaeffer {
     pub params: MsParams,
@@ -69,7 +69,7 @@ impl CellModel for MitchellSchaeffer {
         &NAMES
     }
 
-    fn params(&self, _cell_type: CellType, _scenario: Scenario) -> MsParams {
+    fn params(&self, _cell_type: CellType, _scenario: CellCondition) -> MsParams {
         self.params
     }
 

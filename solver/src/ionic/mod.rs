@@ -28,7 +28,7 @@ pub const MAX_STATES: usize = 48;
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default, PartialOrd, Ord,
 )]
-pub enum Scenario {
+pub enum CellCondition {
     #[default]
     Healthy,
     /// Acute ischemia (hours): ko 8.5 mM, IKATP on, INa and ICaL inhibited.
@@ -39,7 +39,7 @@ pub enum Scenario {
     Infarct,
 }
 
-impl std::str::FromStr for Scenario {
+impl std::str::FromStr for CellCondition {
     type Err = crate::error::SolverError;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -48,12 +48,14 @@ impl std::str::FromStr for Scenario {
             "ischemia" => Ok(Self::Ischemia),
             "border" | "border-zone" | "bz" => Ok(Self::BorderZone),
             "infarct" => Ok(Self::Infarct),
-            other => Err(crate::error::SolverError::UnknownScenario(other.to_owned())),
+            other => Err(crate::error::SolverError::UnknownCellCondition(
+                other.to_owned(),
+            )),
         }
     }
 }
 
-impl Scenario {
+impl CellCondition {
     pub fn name(self) -> &'static str {
         match self {
             Self::Healthy => "healthy",
@@ -66,7 +68,7 @@ impl Scenario {
 
 /// A cell model: equations plus per-cell parameter sets.
 ///
-/// `Params` is the model's parameter set for one (cell type, scenario); per-cell IKs scaling is
+/// `Params` is the model's parameter set for one (cell type, condition); per-cell IKs scaling is
 /// passed separately because it varies continuously over the heart.
 pub trait CellModel: Send + Sync + std::fmt::Debug + Clone + 'static {
     type Params: Copy + Send + Sync + std::fmt::Debug;
@@ -78,7 +80,7 @@ pub trait CellModel: Send + Sync + std::fmt::Debug + Clone + 'static {
     const CAI_INDEX: Option<usize>;
 
     fn state_names(&self) -> &'static [&'static str];
-    fn params(&self, cell_type: CellType, scenario: Scenario) -> Self::Params;
+    fn params(&self, cell_type: CellType, condition: CellCondition) -> Self::Params;
     /// The model authors' initial conditions for this parameter set.
     fn initial_state(&self, p: &Self::Params, y: &mut [f64]);
     /// All derivatives (per ms) at state `y`, without stimulus. Used for validation.
@@ -465,9 +467,9 @@ where
     let dt = 0.02;
     let table = model.table(dt);
     let params = [
-        model.params(CellType::Endo, Scenario::Healthy),
-        model.params(CellType::Mid, Scenario::Healthy),
-        model.params(CellType::Epi, Scenario::Ischemia),
+        model.params(CellType::Endo, CellCondition::Healthy),
+        model.params(CellType::Mid, CellCondition::Healthy),
+        model.params(CellType::Epi, CellCondition::Ischemia),
     ];
     let n = LANES - 3;
     let idx: Vec<u8> = (0..n).map(|c| (c % 3) as u8).collect();

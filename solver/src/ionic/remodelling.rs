@@ -1,8 +1,8 @@
 //! Ischemia and infarct remodelling of the paper's supplement Table 2, as multipliers.
 
-use super::Scenario;
+use super::CellCondition;
 
-/// Parameter changes of one scenario. Channel entries multiply maximal conductances;
+/// Parameter changes of one condition. Channel entries multiply maximal conductances;
 /// `a_camk` multiplies the CaMKII autophosphorylation rate and `tau_relp` the time constant of
 /// the phosphorylated release (slower calcium release).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -36,17 +36,17 @@ impl Remodelling {
     };
 
     /// Supplement Table 2, column by column.
-    pub fn of(scenario: Scenario) -> Self {
-        match scenario {
-            Scenario::Healthy => Self::HEALTHY,
-            Scenario::Ischemia => Self {
+    pub fn of(condition: CellCondition) -> Self {
+        match condition {
+            CellCondition::Healthy => Self::HEALTHY,
+            CellCondition::Ischemia => Self {
                 ko_mm: 8.5,
                 ikatp_fraction: 0.07,
                 ina: 0.75,
                 ical: 0.75,
                 ..Self::HEALTHY
             },
-            Scenario::BorderZone => Self {
+            CellCondition::BorderZone => Self {
                 ina: 0.4,
                 ical: 0.64,
                 ikr: 0.7,
@@ -57,7 +57,7 @@ impl Remodelling {
                 tau_relp: 6.0,
                 ..Self::HEALTHY
             },
-            Scenario::Infarct => Self {
+            CellCondition::Infarct => Self {
                 ina: 0.4,
                 ical: 0.64,
                 ikr: 0.375,

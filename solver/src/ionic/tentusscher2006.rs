@@ -11,7 +11,7 @@
 //! pacing conserves charge.
 
 use super::{
-    CellModel, CellView, CellViewMut, LaneKernel, Scenario, dispatch_block_step, fastmath,
+    CellCondition, CellModel, CellView, CellViewMut, LaneKernel, dispatch_block_step, fastmath,
     remodelling::Remodelling, rush_larsen, table::VoltageTable,
 };
 use crate::mesh::CellType;
@@ -307,8 +307,8 @@ impl CellModel for TenTusscher2006 {
         &TT06_STATE_NAMES
     }
 
-    fn params(&self, cell_type: CellType, scenario: Scenario) -> Tt06Params {
-        let rm = Remodelling::of(scenario);
+    fn params(&self, cell_type: CellType, condition: CellCondition) -> Tt06Params {
+        let rm = Remodelling::of(condition);
         let (g_to, g_ks, endo_s_gate) = match cell_type {
             CellType::Endo => (0.073, 0.392, true),
             CellType::Mid => (0.294, 0.098, false),
@@ -458,7 +458,7 @@ mod tests {
     fn tabulated_step_matches_exact_step_over_an_action_potential() {
         let m = TenTusscher2006;
         for ty in [CellType::Endo, CellType::Epi] {
-            let p = m.params(ty, Scenario::Healthy);
+            let p = m.params(ty, CellCondition::Healthy);
             let dt = 0.02;
             let table = m.table(dt);
             let mut a = TT06_INITIAL;

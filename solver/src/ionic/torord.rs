@@ -1,6 +1,6 @@
 //! ToR-ORd (Tomek et al. 2019, eLife 8:e48890) human ventricular model, 43 states, ported from
 //! the published equations as encoded in the authors' CellML (`ToRORd_fkatp_{endo,mid,epi}`,
-//! repository jtmff/torord): the fkatp variant, whose IKATP is off unless a scenario opens it.
+//! repository jtmff/torord): the fkatp variant, whose IKATP is off unless a condition opens it.
 //!
 //! Remodelling (paper supplement Table 2): ko, the IKATP open fraction (`fkatp`), and
 //! multipliers of GNa, PCa (ICaL with its Na and K components), GKr, Gto, GK1, PCab, the CaMKII
@@ -10,7 +10,7 @@
 //! The stimulus is carried by potassium (`dki/dt` includes it, as in the CellML).
 
 use super::{
-    CellModel, CellView, CellViewMut, LaneKernel, Scenario, dispatch_block_step, fastmath,
+    CellCondition, CellModel, CellView, CellViewMut, LaneKernel, dispatch_block_step, fastmath,
     remodelling::Remodelling, rush_larsen, table::VoltageTable,
 };
 use crate::mesh::CellType;
@@ -43,7 +43,7 @@ pub const TORORD_INITIAL_MID: [f64; 43] = [
     0.0012, 6.956e-4, 8.2672e-4, 0.9979, 1.8784e-5, 5.4206e-4, 0.2653, 1.6921e-4, 0.0, 0.0,
 ];
 
-/// Conductances and scenario settings of one (cell type, scenario).
+/// Conductances and condition settings of one (cell type, condition).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TorordParams {
     pub cell_type: CellType,
@@ -709,8 +709,8 @@ impl CellModel for ToRORd {
         &TORORD_STATE_NAMES
     }
 
-    fn params(&self, cell_type: CellType, scenario: Scenario) -> TorordParams {
-        let rm = Remodelling::of(scenario);
+    fn params(&self, cell_type: CellType, condition: CellCondition) -> TorordParams {
+        let rm = Remodelling::of(condition);
         let (epi, mid) = (cell_type == CellType::Epi, cell_type == CellType::Mid);
         let ionic_o = 0.5 * (NAO + rm.ko_mm + CLO + 4.0 * CAO) / 1000.0;
         let pick = |e: f64, m: f64| {
@@ -943,7 +943,7 @@ mod tests {
     /// at `dt`, or fine steps for the first `fine_ms` and coarse steps of `coarse_dt` after.
     fn apd90_with_coarse_steps(ty: CellType, dt: f64, coarse: Option<(f64, f64)>) -> f64 {
         let m = ToRORd;
-        let p = m.params(ty, Scenario::Healthy);
+        let p = m.params(ty, CellCondition::Healthy);
         let fine = m.table(dt);
         let mut y = [0.0; 43];
         m.initial_state(&p, &mut y);
@@ -997,7 +997,7 @@ mod tests {
             assert!(widest.is_finite(), "{ty:?} at {MAX_COARSE_DT_MS} ms");
         }
         let m = ToRORd;
-        let p = m.params(CellType::Endo, Scenario::Healthy);
+        let p = m.params(CellType::Endo, CellCondition::Healthy);
         let mut y = [0.0; 43];
         m.initial_state(&p, &mut y);
         for _ in 0..2_000 {
@@ -1022,7 +1022,7 @@ mod tests {
         let dt = 0.02;
         let table = m.table(dt);
         for ty in [CellType::Endo, CellType::Mid, CellType::Epi] {
-            let p = m.params(ty, Scenario::Healthy);
+            let p = m.params(ty, CellCondition::Healthy);
             let mut a = [0.0; 43];
             m.initial_state(&p, &mut a);
             let mut b = a;
