@@ -741,7 +741,8 @@ fn foxglove_own_client_on_the_classic_protocol_watches_and_edits() {
         .arg("180")
         .current_dir(&dir)
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        // Node's own errors go straight to the test log (a pipe nobody reads could fill).
+        .stderr(Stdio::inherit())
         .spawn()
         .expect("node runs the client");
     let (tx, events) = std::sync::mpsc::channel::<Value>();

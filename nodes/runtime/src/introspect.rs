@@ -221,6 +221,24 @@ struct IoxFollow {
     sub: Box<dyn RawSubscriber>,
 }
 
+impl IoxFollow {
+    /// At most one payload of this (session, topic), within `timeout`.
+    fn recv(&mut self, timeout: Duration, on: &mut OnPayload<'_>) -> Result<bool, IntrospectError> {
+        let (session, topic) = (self.session.as_str(), self.topic.as_str());
+        let got = self.sub.recv_with(timeout, &mut |b| {
+            on(
+                Origin {
+                    session,
+                    topic,
+                    replayed: false,
+                },
+                b,
+            );
+        })?;
+        Ok(got)
+    }
+}
+
 /// iceoryx2: one subscriber per followed (session, topic), polled in turn.
 pub struct IoxFeed {
     transport: Arc<dyn Transport>,
@@ -300,34 +318,11 @@ impl IoxFeed {
         loop {
             let n = self.subs.len();
             if n == 1 {
-                let f = &mut self.subs[0];
-                let (session, topic) = (f.session.as_str(), f.topic.as_str());
-                let got = f.sub.recv_with(timeout, &mut |b| {
-                    on(
-                        Origin {
-                            session,
-                            topic,
-                            replayed: false,
-                        },
-                        b,
-                    );
-                })?;
-                return Ok(got);
+                return self.subs[0].recv(timeout, on);
             }
             for i in 0..n {
                 let k = (self.next + i) % n;
-                let f = &mut self.subs[k];
-                let (session, topic) = (f.session.as_str(), f.topic.as_str());
-                let got = f.sub.recv_with(Duration::ZERO, &mut |b| {
-                    on(
-                        Origin {
-                            session,
-                            topic,
-                            replayed: false,
-                        },
-                        b,
-                    );
-                })?;
+                let got = self.subs[k].recv(Duration::ZERO, on)?;
                 if got {
                     self.next = (k + 1) % n;
                     return Ok(true);
