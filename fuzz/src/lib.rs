@@ -93,12 +93,10 @@ pub fn sweep_toml(data: &[u8]) {
         if let Ok(spec) = cardiotwin_node_control::SweepSpec::parse(t, path) {
             // Every job of an accepted file must build its parameters.
             for job in spec.jobs().iter().take(64) {
-                for stage in cardiotwin_node_control::spec::STAGES {
-                    let _ = job.store(stage);
-                }
+                let _ = job.check();
             }
         }
-        let _ = cardiotwin_study::StudyConfig::parse(t, path, Path::new("out"));
+        let _ = cardiotwin_analysis::StudyConfig::parse(t, path, Path::new("out"));
     }
 }
 

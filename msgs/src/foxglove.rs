@@ -225,7 +225,24 @@ struct Heart {
     baseline_id: Option<u32>,
     /// Electrode set id -> name, from the last ElectrodeSets.
     set_names: Vec<(u32, String)>,
+    /// Whether the node that published this heart's anatomy placed its electrodes too (a
+    /// sweep worker does; a pipeline's anatomy node does not).
+    own_electrodes: bool,
     vm_frames: u64,
+}
+
+impl Heart {
+    /// Takes the names of `m`'s sets; `own`: published by the node of this heart's anatomy.
+    fn place(&mut self, m: &ElectrodeSets, own: bool) {
+        self.set_names = m.sets.iter().map(|s| (s.id, s.name.clone())).collect();
+        self.baseline_id = m
+            .sets
+            .iter()
+            .find(|s| s.name == "baseline")
+            .or_else(|| m.sets.first())
+            .map(|s| s.id);
+        self.own_electrodes = own;
+    }
 }
 
 /// Turns bus messages into view messages, remembering what a view combines, per heart.
@@ -241,6 +258,10 @@ pub struct Views {
     hearts: BTreeMap<String, Heart>,
     /// The node whose anatomy came last ("" before any).
     latest_heart: String,
+    /// Electrode sets of a node that has published them but not yet its anatomy, while the
+    /// latest heart places its own: a worker's sets read before its anatomy (the recorder
+    /// reads each topic on its own thread) wait here for that anatomy.
+    early_sets: BTreeMap<String, ElectrodeSets>,
     /// A heart cloud is made for one in this many VmFrames (of each heart).
     heart_vm_stride: u64,
     heart_seq: u32,
@@ -253,6 +274,7 @@ impl Views {
             ecg_plots,
             hearts: BTreeMap::new(),
             latest_heart: String::new(),
+            early_sets: BTreeMap::new(),
             heart_vm_stride: heart_vm_stride.max(1),
             heart_seq: 0,
             diagnosis_seq: 0,
@@ -316,10 +338,14 @@ impl Views {
             self.hearts.insert(source.clone(), early);
         }
         self.latest_heart = source.clone();
+        let early_sets = self.early_sets.remove(&source);
         let heart = self.heart_mut(&source);
         heart.points = Some(points);
         heart.activation = None;
         heart.vm = None;
+        if let Some(sets) = early_sets {
+            heart.place(&sets, true);
+        }
         self.heart(&source, t)
     }
 
@@ -371,14 +397,22 @@ impl Views {
     }
 
     pub fn on_electrodes(&mut self, m: &ElectrodeSets, t: u64) -> Option<ViewMessage> {
-        let heart = self.heart_mut(&m.header.source_node);
-        heart.set_names = m.sets.iter().map(|s| (s.id, s.name.clone())).collect();
+        let source = &m.header.source_node;
+        let latest_places_its_own = self
+            .hearts
+            .get(&self.latest_heart)
+            .is_some_and(|h| h.own_electrodes);
+        let has_heart = self.hearts.contains_key(source);
+        if !has_heart && latest_places_its_own {
+            self.early_sets.insert(source.clone(), m.clone());
+        } else {
+            self.heart_mut(source).place(m, has_heart);
+        }
         let set = m
             .sets
             .iter()
             .find(|s| s.name == "baseline")
             .or_else(|| m.sets.first())?;
-        heart.baseline_id = Some(set.id);
         let colour = json!({"r": 1.0, "g": 0.75, "b": 0.1, "a": 1.0});
         let white = json!({"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0});
         let mut spheres = Vec::new();
@@ -672,6 +706,37 @@ mod tests {
 
     /// Two sweep workers stream two hearts at once: each frame is drawn on its own heart's
     /// cells; a pipeline's solver (no anatomy of its own) draws on the latest anatomy.
+    #[test]
+    fn a_workers_sets_read_before_its_anatomy_stay_its_own() {
+        let mut v = Views::new(1, EcgPlots::EverySet);
+        let sets = |source: &str, name: &str| {
+            let mut m = ElectrodeSets {
+                sets: vec![crate::ElectrodeSet {
+                    id: 0,
+                    name: name.into(),
+                    positions_mm: vec![0.0; 30],
+                    ..Default::default()
+                }],
+                ..ElectrodeSets::default()
+            };
+            m.header.source_node = source.into();
+            m
+        };
+        v.on_anatomy(&anatomy("worker-1", 3), 0);
+        v.on_electrodes(&sets("worker-1", "baseline"), 0);
+        // worker-2's sets come in before its anatomy: they are not worker-1's.
+        v.on_electrodes(&sets("worker-2", "moved"), 1);
+        assert_eq!(v.set_name("worker-1", 0), "baseline");
+        v.on_anatomy(&anatomy("worker-2", 5), 2);
+        assert_eq!(v.set_name("worker-2", 0), "moved");
+        assert_eq!(v.set_name("worker-1", 0), "baseline");
+        // A pipeline: the electrodes node places the sets of the anatomy node's heart.
+        let mut p = Views::new(1, EcgPlots::EverySet);
+        p.on_anatomy(&anatomy("anatomy", 3), 0);
+        p.on_electrodes(&sets("electrodes", "baseline"), 1);
+        assert_eq!(p.set_name("ecg", 0), "baseline");
+    }
+
     #[test]
     fn two_workers_hearts_never_mix() {
         let mut v = Views::new(1, EcgPlots::Baseline);

@@ -40,7 +40,7 @@ message! {
         pub normal: Vec<f32>,
         pub cell_type: Vec<u8>,
         pub zone: Vec<u8>,
-        pub conductivity_scale: Vec<f32>,
+        pub conductivity_multiplier: Vec<f32>,
         pub iks_scale: Vec<f32>,
         /// Four per cell (tm, ab, rt, tv) or empty.
         pub uvc: Vec<f32>,

@@ -47,7 +47,7 @@ fn samples() -> (
             normal: vec![0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
             cell_type: vec![0, 2],
             zone: vec![0, 1],
-            conductivity_scale: vec![4.0, 0.5],
+            conductivity_multiplier: vec![4.0, 0.5],
             iks_scale: vec![1.0, 2.0],
             uvc: vec![],
             stimulus_cells: vec![0],

@@ -35,7 +35,7 @@ impl Conductivity {
 
     /// sigma = s_f f f^T + s_s s s^T + s_n n n^T, scaled by the cell's conductivity multiplier.
     pub fn tensor(&self, mesh: &VoxelMesh, cell: usize) -> [[f64; 3]; 3] {
-        let scale = f64::from(mesh.conductivity_scale[cell]);
+        let scale = f64::from(mesh.conductivity_multiplier[cell]);
         let axes = [
             (self.fibre_s_per_m, mesh.fibre[cell]),
             (self.sheet_s_per_m, mesh.sheet[cell]),
@@ -60,7 +60,7 @@ mod tests {
     #[test]
     fn tensor_of_axis_aligned_fibres_is_diagonal() {
         let mut mesh = VoxelMesh::cuboid(1.0, [1, 1, 1]).expect("one cell");
-        mesh.conductivity_scale[0] = 2.0;
+        mesh.conductivity_multiplier[0] = 2.0;
         let t = Conductivity::NIEDERER_2011.tensor(&mesh, 0);
         assert!((t[0][0] - 2.0 * 0.133_417_7).abs() < 1e-12);
         assert!((t[1][1] - 2.0 * 0.017_606_2).abs() < 1e-12);

@@ -114,13 +114,13 @@ fn check_inputs(
         }
     }
     if let Some(c) = mesh
-        .conductivity_scale
+        .conductivity_multiplier
         .iter()
         .position(|s| !(s.is_finite() && *s >= 0.0))
     {
         return Err(SolverError::Parameter {
-            name: "mesh.conductivity_scale",
-            value: f64::from(mesh.conductivity_scale[c]),
+            name: "mesh.conductivity_multiplier",
+            value: f64::from(mesh.conductivity_multiplier[c]),
             expected: "finite and >= 0",
         });
     }
@@ -580,7 +580,7 @@ mod tests {
     #[test]
     fn operator_is_symmetric_conservative_and_refuses_unstable_dt() {
         let mut m = rotated_mesh(8, 0.6);
-        m.conductivity_scale[5] = 4.0;
+        m.conductivity_multiplier[5] = 4.0;
         let op = DiffusionOperator::new(&m, &Conductivity::NIEDERER_2011, 140.0, 1.0).expect("op");
         let n = op.len();
         // Symmetry: A_ij == A_ji to rounding.

@@ -70,7 +70,7 @@ pub struct VoxelMesh {
     pub cell_type: Vec<CellType>,
     pub zone: Vec<Zone>,
     /// Multiplier of the conductivity tensor (fast endocardial layer x4, infarct x0.5).
-    pub conductivity_scale: Vec<f32>,
+    pub conductivity_multiplier: Vec<f32>,
     /// Multiplier of the slow delayed rectifier IKs (apicobasal gradient).
     pub iks_scale: Vec<f32>,
 }
@@ -140,7 +140,7 @@ impl VoxelMesh {
             normal: vec![[0.0, 0.0, 1.0]; n],
             cell_type: vec![CellType::Endo; n],
             zone: vec![Zone::Healthy; n],
-            conductivity_scale: vec![1.0; n],
+            conductivity_multiplier: vec![1.0; n],
             iks_scale: vec![1.0; n],
         })
     }
@@ -186,7 +186,10 @@ impl VoxelMesh {
             ("normal", self.normal.len()),
             ("cell_type", self.cell_type.len()),
             ("zone", self.zone.len()),
-            ("conductivity_scale", self.conductivity_scale.len()),
+            (
+                "conductivity_multiplier",
+                self.conductivity_multiplier.len(),
+            ),
             ("iks_scale", self.iks_scale.len()),
         ];
         for (field, got) in lens {

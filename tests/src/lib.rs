@@ -39,7 +39,7 @@ pub fn one_of_each() -> Vec<(&'static str, serde_json::Value, Vec<u8>)> {
             normal: vec![0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
             cell_type: vec![0, 2],
             zone: vec![0, 0],
-            conductivity_scale: vec![1.0, 1.0],
+            conductivity_multiplier: vec![1.0, 1.0],
             iks_scale: vec![1.0, 1.0],
             uvc: vec![],
             stimulus_cells: vec![0],

@@ -4,7 +4,10 @@
 use std::time::Instant;
 
 use anyhow::Context;
-use cardiotwin_runtime::ParamStore;
+use cardiotwin_msgs::params::NodeParams;
+use cardiotwin_pipeline::heart::build_heart;
+use cardiotwin_pipeline::solve::{SolverRun, StimulusSchedule};
+use cardiotwin_pipeline::{HeartParams, SolverParams};
 use cardiotwin_solver::{BackendKind, DiffusionScheme};
 use serde::Serialize;
 use serde_json::json;
@@ -161,11 +164,11 @@ fn demo_job(
         })?;
     spec.scenarios = vec![scenario];
     let set = |spec: &mut cardiotwin_node_control::SweepSpec,
-               stage: &str,
+               node: &str,
                k: &str,
                v: serde_json::Value| {
         spec.base
-            .entry(stage.into())
+            .entry(node.into())
             .or_default()
             .insert(k.into(), v);
     };
@@ -180,9 +183,7 @@ fn demo_job(
         .into_iter()
         .next()
         .context("the demo sweep has no job")?;
-    for stage in ["anatomy", "electrodes", "solver", "ecg", "diagnosis"] {
-        job.store(stage).with_context(|| format!("[{stage}]"))?;
-    }
+    job.check()?;
     Ok(job)
 }
 
@@ -347,16 +348,15 @@ fn throughput(a: &VentricleArgs) -> anyhow::Result<i32> {
         a.ms.unwrap_or(1000.0),
     );
     let setup = Instant::now();
-    let mut anatomy_params = ParamStore::new("anatomy", cardiotwin_node_anatomy::param_specs());
+    let mut anatomy_params = HeartParams::store("anatomy");
     anatomy_params
         .set("subject", &json!(a.subject))
         .context("--subject")?;
     anatomy_params
         .set("spacing_mm", &json!(dx))
         .context("--dx")?;
-    let heart = cardiotwin_node_anatomy::build_heart(&anatomy_params).context("the heart")?;
-    let anatomy = cardiotwin_node_anatomy::anatomy_msg(&heart);
-    let mut p = ParamStore::new("solver", cardiotwin_node_solver::param_specs());
+    let heart = build_heart(&anatomy_params.typed()?).context("the heart")?;
+    let mut p = SolverParams::store("solver");
     for (k, v) in [
         ("model", json!(a.model)),
         ("dt_ms", json!(dt)),
@@ -370,8 +370,12 @@ fn throughput(a: &VentricleArgs) -> anyhow::Result<i32> {
         p.set(k, &v)
             .with_context(|| format!("solver parameter {k}"))?;
     }
-    let mut run = cardiotwin_node_solver::SolverRun::new(&anatomy, &p)
-        .with_context(|| format!("ventricle on the {} backend", a.backend))?;
+    let mut run = SolverRun::new(
+        heart.mesh.clone(),
+        &StimulusSchedule::of_heart(&heart),
+        &p.typed()?,
+    )
+    .with_context(|| format!("ventricle on the {} backend", a.backend))?;
     let setup_s = setup.elapsed().as_secs_f64();
     let cells = run.sim.len();
     let bar = indicatif::ProgressBar::new(ms.ceil() as u64);

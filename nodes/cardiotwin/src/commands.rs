@@ -174,9 +174,10 @@ pub fn anatomy(a: &AnatomyArgs) -> anyhow::Result<i32> {
     values.insert("stage".into(), a.stage.clone().into());
     values.insert("zone_fraction".into(), a.zone_fraction.into());
     let params =
-        cardiotwin_runtime::ParamStore::new("anatomy", cardiotwin_node_anatomy::param_specs())
-            .with_values(&values)?;
-    let heart = cardiotwin_node_anatomy::build_heart(&params)?;
+        <cardiotwin_pipeline::HeartParams as cardiotwin_msgs::params::NodeParams>::from_values(
+            &values,
+        )?;
+    let heart = cardiotwin_pipeline::heart::build_heart(&params)?;
     if let Some(path) = &a.vtk {
         let f = std::io::BufWriter::new(
             std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,

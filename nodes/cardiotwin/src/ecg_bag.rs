@@ -6,10 +6,13 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cardiotwin_anatomy::message::mesh_from_anatomy;
+use cardiotwin_msgs::params::NodeParams;
 use cardiotwin_msgs::{Anatomy, Message, VmFrame};
 use cardiotwin_node_recorder::read::{BagVisitor, ChannelRec, MessageHeader, scan};
-use cardiotwin_runtime::ParamStore;
+use cardiotwin_pipeline::ecg::EcgStream;
+use cardiotwin_pipeline::message::mesh_from_anatomy;
+use cardiotwin_pipeline::placement::{HeartPose, electrode_sets};
+use cardiotwin_pipeline::{EcgParams, PlacementParams};
 use serde::Serialize;
 
 #[derive(Debug, clap::Args)]
@@ -59,7 +62,7 @@ impl BagVisitor for FirstAnatomy {
 }
 
 struct Frames {
-    stream: cardiotwin_node_ecg::EcgStream,
+    stream: EcgStream,
     out: Option<std::io::BufWriter<std::fs::File>>,
     frames: usize,
     invalid: usize,
@@ -129,16 +132,20 @@ pub fn run(a: &EcgArgs) -> anyhow::Result<i32> {
         .with_context(|| format!("{}: no Anatomy message recorded", file.display()))?;
     let mesh = mesh_from_anatomy(&anatomy)
         .with_context(|| format!("{}: the recorded anatomy", file.display()))?;
-    let sets = cardiotwin_node_electrodes::electrode_sets(&anatomy, &a.grid, &a.transforms)
+    let placement = PlacementParams {
+        grid: a.grid.clone(),
+        transforms: a.transforms.clone(),
+    };
+    let sets = electrode_sets(&HeartPose::of_anatomy(&anatomy), &placement)
         .context("--grid / --transforms")?;
-    let mut params = ParamStore::new("ecg", cardiotwin_node_ecg::param_specs());
+    let mut params = EcgParams::store("ecg");
     params
         .set("scale", &a.scale.as_str().into())
         .context("--scale")?;
     params
         .set("block_samples", &1.into())
         .context("block_samples")?;
-    let stream = cardiotwin_node_ecg::EcgStream::new(&mesh, &sets, &params)?;
+    let stream = EcgStream::new(&mesh, &sets, &params.typed()?)?;
     let mut csv_file = match &a.csv {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| p.display().to_string())?,

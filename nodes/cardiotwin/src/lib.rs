@@ -79,7 +79,7 @@ pub enum Command {
     /// workers), then its analysis (biomarkers by sex, QRS prolongation, diagnosis changes
     /// with heart position, regressions on anatomy with each factor's share of the sex
     /// difference, anatomy-aware ST thresholds) and a self-contained HTML report with CSV
-    /// tables. `--set stage.param=value` changes one assumption.
+    /// tables. `--set node.param=value` changes one assumption.
     Study(study::StudyArgs),
 }
 

@@ -10,6 +10,7 @@ use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use cardiotwin_launcher::resources;
 use serde::Serialize;
 
 #[derive(Debug, clap::Args)]
@@ -38,23 +39,6 @@ pub struct SoakArgs {
     pub json: bool,
 }
 
-/// One node's life in one session, as sampled.
-#[derive(Debug, Clone, Serialize)]
-pub struct NodeTrend {
-    pub session: u32,
-    pub node: String,
-    pub pid: i32,
-    pub samples: usize,
-    /// RSS once the node has warmed up (a quarter into its sampled life), and at the end.
-    pub rss_settled_kib: u64,
-    pub rss_last_kib: u64,
-    pub rss_max_kib: u64,
-    pub fds_settled: u64,
-    pub fds_last: u64,
-    /// Why this node counts as growing, if it does.
-    pub growth: Option<String>,
-}
-
 /// What `soak --json` prints.
 #[derive(Debug, Serialize)]
 pub struct SoakReport {
@@ -63,52 +47,11 @@ pub struct SoakReport {
     pub param_changes_sent: u32,
     pub param_changes_acked: u32,
     pub samples: usize,
-    pub nodes: Vec<NodeTrend>,
+    pub nodes: Vec<resources::NodeTrend>,
     /// iceoryx2 files (/dev/shm and /tmp/iceoryx2) made during a session and still there
     /// after it ended.
     pub leaked_iceoryx2: Vec<String>,
     pub ok: bool,
-}
-
-/// A node's RSS (KiB) and open file descriptors, from /proc.
-fn sample(pid: i32) -> Option<(u64, u64)> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let rss = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()?;
-    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
-    Some((rss, fds))
-}
-
-/// Every iceoryx2 file there is: shared memory and the node and service records.
-fn iceoryx2_files() -> BTreeSet<String> {
-    let mut out = BTreeSet::new();
-    let mut walk = vec![PathBuf::from("/tmp/iceoryx2")];
-    if let Ok(d) = std::fs::read_dir("/dev/shm") {
-        for e in d.flatten() {
-            let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with("iox2_") {
-                out.insert(format!("/dev/shm/{name}"));
-            }
-        }
-    }
-    while let Some(dir) = walk.pop() {
-        if let Ok(d) = std::fs::read_dir(&dir) {
-            for e in d.flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    walk.push(p);
-                } else {
-                    out.insert(p.display().to_string());
-                }
-            }
-        }
-    }
-    out
 }
 
 fn launch_file(session: &str, beats: u32) -> String {
@@ -205,35 +148,6 @@ fn param_change(session: &str, value: f64) -> bool {
         .is_ok_and(|s| s.success())
 }
 
-fn trend(session: u32, node: &str, pid: i32, s: &[(u64, u64)]) -> NodeTrend {
-    let settled = s[s.len() / 4];
-    let last = s[s.len() - 1];
-    let rss_max = s.iter().map(|x| x.0).max().unwrap_or(0);
-    // Growth: more than 10% and 8 MiB of resident memory, or 4 file descriptors, over the
-    // settled level; a short life (fewer than 8 samples) shows nothing either way.
-    let growth = if s.len() < 8 {
-        None
-    } else if last.0 > settled.0 + settled.0 / 10 && last.0 > settled.0 + 8 * 1024 {
-        Some(format!("RSS {} KiB -> {} KiB", settled.0, last.0))
-    } else if last.1 > settled.1 + 4 {
-        Some(format!("file descriptors {} -> {}", settled.1, last.1))
-    } else {
-        None
-    };
-    NodeTrend {
-        session,
-        node: node.to_string(),
-        pid,
-        samples: s.len(),
-        rss_settled_kib: settled.0,
-        rss_last_kib: last.0,
-        rss_max_kib: rss_max,
-        fds_settled: settled.1,
-        fds_last: last.1,
-        growth,
-    }
-}
-
 pub fn run(a: &SoakArgs) -> anyhow::Result<i32> {
     if !(a.minutes > 0.0 && a.sample_s > 0.0 && a.change_s > 0.0) {
         anyhow::bail!("--minutes, --sample-s and --change-s must be positive");
@@ -264,7 +178,7 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<i32> {
         let file = dir.join("soak.toml");
         std::fs::write(&file, launch_file(&session, a.beats))
             .with_context(|| format!("{}", file.display()))?;
-        let before = iceoryx2_files();
+        let before = cardiotwin_runtime::introspect::iceoryx2_files();
         let (mut launcher, log) = spawn_launcher(&file)?;
         let mut pids: BTreeMap<String, i32> = BTreeMap::new();
         let mut series: BTreeMap<String, Vec<(u64, u64)>> = BTreeMap::new();
@@ -291,7 +205,7 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<i32> {
                 next_sample = now + Duration::from_secs_f64(a.sample_s);
                 let t = started_at.elapsed().as_secs_f64();
                 for (name, &pid) in &pids {
-                    if let Some((rss, fds)) = sample(pid) {
+                    if let Some((rss, fds)) = resources::sample(pid) {
                         series.entry(name.clone()).or_default().push((rss, fds));
                         samples += 1;
                         if let Some(f) = csv.as_mut() {
@@ -333,11 +247,15 @@ pub fn run(a: &SoakArgs) -> anyhow::Result<i32> {
             );
         }
         for (name, s) in &series {
-            nodes.push(trend(sessions, name, pids[name], s));
+            nodes.push(resources::trend(sessions, name, pids[name], s));
         }
         // The node processes are gone; what they made must be too.
         std::thread::sleep(Duration::from_millis(500));
-        leaked.extend(iceoryx2_files().difference(&before).cloned());
+        leaked.extend(
+            cardiotwin_runtime::introspect::iceoryx2_files()
+                .difference(&before)
+                .cloned(),
+        );
     }
     bar.finish_and_clear();
     let _ = std::fs::remove_dir_all(&dir);

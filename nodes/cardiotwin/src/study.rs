@@ -4,22 +4,22 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use cardiotwin_analysis::{RunSettings, StudyConfig, analyse, comparison, write_report};
 use cardiotwin_node_control::{ResultStore, SweepSpec};
 use cardiotwin_runtime::NodeOptions;
-use cardiotwin_study::{RunSettings, StudyConfig, analyse, comparison, write_report};
 
 use crate::sweep::{SweepArgs, exit_code, print_outcome, sweep_with_workers};
 
 #[derive(Debug, clap::Args)]
 pub struct StudyArgs {
-    /// The study file: a sweep file (subjects, scenarios, each stage's parameters) plus a
+    /// The study file: a sweep file (subjects, scenarios, each node's parameters) plus a
     /// `[study]` table (report folder, ST rule, amplitude calibration).
     /// `launch_configs/study-quick.toml` runs on a laptop in under an hour;
     /// `launch_configs/study-smith2025.toml` is the paper's scale.
     pub file: PathBuf,
-    /// Change one assumption: `stage.param=value` (TOML value; e.g. `anatomy.spacing_mm=3`,
+    /// Change one assumption: `node.param=value` (TOML value; e.g. `anatomy.spacing_mm=3`,
     /// `solver.model="tt06"`), applied to the file before anything runs. Repeatable.
-    #[arg(long = "set", value_name = "STAGE.PARAM=VALUE")]
+    #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     pub set: Vec<String>,
     /// Keep only the first N subjects of the file (their order interleaves the cohort's four
     /// groups, so 2 gives one female and one male).
@@ -52,20 +52,20 @@ pub struct StudyArgs {
     pub opts: NodeOptions,
 }
 
-/// Parses `stage.param=value` into its path and TOML value (a bare word is a string).
+/// Parses `node.param=value` into its path and TOML value (a bare word is a string).
 fn override_of(s: &str) -> anyhow::Result<(String, String, toml::Value)> {
     let (key, value) = s
         .split_once('=')
-        .with_context(|| format!("--set {s:?}: expected STAGE.PARAM=VALUE"))?;
-    let (stage, param) = key.trim().split_once('.').with_context(|| {
-        format!("--set {s:?}: expected STAGE.PARAM=VALUE, e.g. anatomy.spacing_mm=3")
+        .with_context(|| format!("--set {s:?}: expected NODE.PARAM=VALUE"))?;
+    let (node, param) = key.trim().split_once('.').with_context(|| {
+        format!("--set {s:?}: expected NODE.PARAM=VALUE, e.g. anatomy.spacing_mm=3")
     })?;
     let value = value.trim();
     let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
         .ok()
         .and_then(|mut t| t.remove("v"))
         .unwrap_or_else(|| toml::Value::String(value.to_string()));
-    Ok((stage.to_string(), param.to_string(), parsed))
+    Ok((node.to_string(), param.to_string(), parsed))
 }
 
 /// The study file's text with the command line's changes applied.
@@ -74,13 +74,13 @@ fn effective_text(a: &StudyArgs, text: &str) -> anyhow::Result<(String, Vec<Stri
         toml::from_str(text).with_context(|| format!("{}: not valid TOML", a.file.display()))?;
     let mut notes = Vec::new();
     for s in &a.set {
-        let (stage, param, value) = override_of(s)?;
+        let (node, param, value) = override_of(s)?;
         let section = table
-            .entry(stage.clone())
+            .entry(node.clone())
             .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         let section = section
             .as_table_mut()
-            .with_context(|| format!("--set {s:?}: {stage} is not a table in the file"))?;
+            .with_context(|| format!("--set {s:?}: {node} is not a table in the file"))?;
         section.insert(param, value);
         notes.push(format!("--set {s}"));
     }

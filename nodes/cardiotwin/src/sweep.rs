@@ -18,7 +18,7 @@ use cardiotwin_runtime::{NodeContext, NodeOptions, ShutdownFlag, TransportKind, 
 pub struct SweepArgs {
     #[command(subcommand)]
     pub collect: Option<SweepCommand>,
-    /// The sweep file (TOML): subjects, scenarios, each stage's parameters, and `[vary]`.
+    /// The sweep file (TOML): subjects, scenarios, each node's parameters, and `[vary]`.
     /// One simulation per subject, scenario and combination of varied values serves every
     /// electrode set. Results go to the file's `output` folder; finished jobs are kept, so
     /// running the same file again resumes.

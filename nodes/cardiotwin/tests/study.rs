@@ -139,7 +139,7 @@ fn bad_study_arguments_are_named() {
     ]);
     assert!(err.contains("spacing_mmm"), "{err}");
     let err = run(&["launch_configs/study-quick.toml", "--set", "spacing=4"]);
-    assert!(err.contains("STAGE.PARAM=VALUE"), "{err}");
+    assert!(err.contains("NODE.PARAM=VALUE"), "{err}");
     let err = run(&[
         "launch_configs/study-quick.toml",
         "--scenarios",

@@ -5,12 +5,14 @@
 use std::sync::atomic::AtomicBool;
 
 use cardiotwin_msgs::ActivationMap;
-use cardiotwin_node_diagnosis::RunTraces;
+use cardiotwin_pipeline::diagnose::RunTraces;
 use serde::{Deserialize, Serialize};
 
 use crate::SweepError;
-use crate::job::{JobResult, JobWatch, ProgressFn, SetResult, run_job};
-use crate::spec::Job;
+use crate::run_job;
+use cardiotwin_pipeline::Job;
+use cardiotwin_pipeline::job::JobError;
+use cardiotwin_pipeline::job::{JobResult, JobWatch, ProgressFn, SetResult};
 
 /// A finished job with the per-cell maps and traces a comparison needs.
 #[derive(Debug, Clone)]
@@ -39,14 +41,18 @@ pub fn record_job(job: &Job, progress: &ProgressFn<'_>) -> Result<RunRecord, Swe
     let (result, messages) = run_job(job, "bench", &AtomicBool::new(false), progress, &mut keep)?;
     let mut traces = RunTraces::default();
     for block in &messages.ecg {
-        traces.add(block).map_err(|e| SweepError::Job {
-            job: job.id.clone(),
-            message: e.to_string(),
+        traces.add(block).map_err(|e| {
+            SweepError::from(JobError::Failed {
+                job: job.id.clone(),
+                message: e.to_string(),
+            })
         })?;
     }
-    let activation = keep.0.ok_or_else(|| SweepError::Job {
-        job: job.id.clone(),
-        message: "the job published no activation map".into(),
+    let activation = keep.0.ok_or_else(|| {
+        SweepError::from(JobError::Failed {
+            job: job.id.clone(),
+            message: "the job published no activation map".into(),
+        })
     })?;
     Ok(RunRecord {
         result,
@@ -143,7 +149,7 @@ fn diagnosis_difference(a: &SetResult, b: &SetResult) -> Vec<String> {
     flag("QRS prolonged", a.qrs_prolonged, b.qrs_prolonged);
     flag("TpTe prolonged", a.tpte_prolonged, b.tpte_prolonged);
     // The figure behind a flipped flag: how near its cut-point the reference was.
-    let longest = |s: &SetResult, f: fn(&crate::job::LeadResult) -> Option<f64>| {
+    let longest = |s: &SetResult, f: fn(&cardiotwin_pipeline::job::LeadResult) -> Option<f64>| {
         s.leads.iter().filter_map(f).fold(f64::NAN, f64::max)
     };
     if a.tpte_prolonged != b.tpte_prolonged {

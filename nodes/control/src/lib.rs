@@ -8,10 +8,7 @@
 //! [`Assignment`] as JSON) and `result` (worker to control, a [`JobReport`]). Workers announce
 //! themselves and their current job in their NodeStatus.
 
-pub mod blindspot;
 pub mod compare;
-pub mod geometry;
-pub mod job;
 pub mod slurm;
 pub mod spec;
 pub mod store;
@@ -26,14 +23,16 @@ use cardiotwin_msgs::{
     ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, NodeStatus, SweepCommand, VmFrame,
 };
 use cardiotwin_runtime::{
-    AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, Publisher,
+    BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, Publisher,
 };
 use serde::{Deserialize, Serialize};
 
-pub use blindspot::{BlindspotMap, MapOptions, run_blindspot};
-use job::JobWatch;
-pub use job::{JobResult, run_job};
-pub use spec::{Job, Scenario, SweepSpec};
+use cardiotwin_anatomy::Heart;
+use cardiotwin_msgs::params::NodeParams;
+use cardiotwin_pipeline::heart::anatomy_msg;
+use cardiotwin_pipeline::job::{JobError, JobMessages, JobWatch, ProgressFn};
+pub use cardiotwin_pipeline::{Job, JobResult, Scenario};
+pub use spec::SweepSpec;
 pub use store::{ResultStore, TableSummary};
 
 pub const CONTROL_KIND: &str = "control";
@@ -54,10 +53,8 @@ pub enum SweepError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("job {job}: {message}")]
-    Job { job: String, message: String },
-    #[error("cancelled")]
-    Cancelled,
+    #[error(transparent)]
+    Job(#[from] JobError),
     #[error("slurm: {message}")]
     Slurm { message: String },
     #[error(
@@ -93,70 +90,59 @@ pub struct JobReport {
     pub error: Option<String>,
 }
 
+cardiotwin_msgs::node_params! {
+    /// The control node's parameters.
+    pub struct ControlParams for "control" {
+        /// the sweep file (TOML, see launch_configs/demo-sweep.toml)
+        sweep: String = "", Restart;
+        /// keep the results of an earlier run of the same sweep and run only what is missing;
+        /// false starts afresh
+        resume: bool = true, Restart;
+        /// a worker silent this long is gone: its job goes to another worker
+        worker_timeout_s: f64 = 10.0, Restart, unit "s", min 1.0, max 3600.0;
+        /// give up when no worker has joined after this long
+        startup_timeout_s: f64 = 120.0, Restart, unit "s", min 1.0, max 86400.0;
+        /// comma-separated nodes that must be running before the first job goes out (a
+        /// recorder, so the bag holds every job)
+        wait_for: String = "", Restart;
+    }
+}
+
+cardiotwin_msgs::node_params! {
+    /// A sweep worker's parameters.
+    pub struct WorkerParams for "worker" {
+        /// also publish each job's EcgBlocks and Diagnoses (for a recorder)
+        publish_results: bool = true, NextStep;
+        /// stream the running job's heart for a live view: its anatomy, electrodes, activation
+        /// map and at most this many Vm frames a second (0: off)
+        live_view_hz: f64 = 0.0, NextStep, unit "Hz", min 0.0, max 60.0;
+        /// stream the running job's heart for a recorder: its anatomy, electrodes, activation
+        /// map and a Vm frame every this many simulated ms, whatever the machine's speed (0:
+        /// off; with live_view_hz, a frame due by either goes out)
+        vm_stride_ms: f64 = 0.0, NextStep, unit "ms", min 0.0, max 10000.0;
+    }
+}
+
+/// Runs a job here ([`cardiotwin_pipeline::run_job`]), its result naming this host.
+pub fn run_job(
+    job: &Job,
+    worker: &str,
+    cancel: &AtomicBool,
+    progress: &ProgressFn<'_>,
+    watch: &mut dyn JobWatch,
+) -> Result<(JobResult, JobMessages), SweepError> {
+    let (mut result, messages) =
+        cardiotwin_pipeline::run_job(job, worker, cancel, progress, watch)?;
+    result.host = cardiotwin_runtime::hostname();
+    Ok((result, messages))
+}
+
 pub fn control_param_specs() -> Vec<ParamSpec> {
-    vec![
-        ParamSpec::string(
-            "sweep",
-            "",
-            AppliesAt::Restart,
-            "the sweep file (TOML, see launch_configs/demo-sweep.toml)",
-        ),
-        ParamSpec::bool(
-            "resume",
-            true,
-            AppliesAt::Restart,
-            "keep the results of an earlier run of the same sweep and run only what is missing; false starts afresh",
-        ),
-        ParamSpec::f64(
-            "worker_timeout_s",
-            10.0,
-            "s",
-            (Some(1.0), Some(3600.0)),
-            AppliesAt::Restart,
-            "a worker silent this long is gone: its job goes to another worker",
-        ),
-        ParamSpec::f64(
-            "startup_timeout_s",
-            120.0,
-            "s",
-            (Some(1.0), Some(86400.0)),
-            AppliesAt::Restart,
-            "give up when no worker has joined after this long",
-        ),
-        ParamSpec::string(
-            "wait_for",
-            "",
-            AppliesAt::Restart,
-            "comma-separated nodes that must be running before the first job goes out (a recorder, so the bag holds every job)",
-        ),
-    ]
+    ControlParams::specs()
 }
 
 pub fn worker_param_specs() -> Vec<ParamSpec> {
-    vec![
-        ParamSpec::bool(
-            "publish_results",
-            true,
-            AppliesAt::NextStep,
-            "also publish each job's EcgBlocks and Diagnoses (for a recorder)",
-        ),
-        ParamSpec::f64(
-            "live_view_hz",
-            0.0,
-            "Hz",
-            (Some(0.0), Some(60.0)),
-            AppliesAt::NextStep,
-            "stream the running job's heart for a live view: its anatomy, electrodes, activation map and at most this many Vm frames a second (0: off)",
-        ),
-        ParamSpec::f64(
-            "vm_stride_ms",
-            0.0,
-            "ms",
-            (Some(0.0), Some(10000.0)),
-            AppliesAt::NextStep,
-            "stream the running job's heart for a recorder: its anatomy, electrodes, activation map and a Vm frame every this many simulated ms, whatever the machine's speed (0: off; with live_view_hz, a frame due by either goes out)",
-        ),
-    ]
+    WorkerParams::specs()
 }
 
 /// A worker's [`JobWatch`]: publishes the running job's heart on the session's anatomy,
@@ -211,13 +197,13 @@ impl LiveStream {
 }
 
 impl JobWatch for LiveStream {
-    fn anatomy(&mut self, anatomy: &Anatomy, sets: &ElectrodeSets) {
+    fn anatomy(&mut self, heart: &Heart, sets: &ElectrodeSets) {
         if self.off {
             return;
         }
         let r = self
             .anatomy
-            .publish(&mut anatomy.clone())
+            .publish(&mut anatomy_msg(heart))
             .and_then(|()| self.electrodes.publish(&mut sets.clone()));
         if let Err(e) = r {
             self.stop(&e);
@@ -542,9 +528,11 @@ impl<'a> Coordinator<'a> {
                     worker: w.clone(),
                     job: job.clone(),
                 })
-                .map_err(|e| SweepError::Job {
-                    job: job.id.clone(),
-                    message: e.to_string(),
+                .map_err(|e| {
+                    SweepError::from(JobError::Failed {
+                        job: job.id.clone(),
+                        message: e.to_string(),
+                    })
                 })?,
                 ..SweepCommand::default()
             };
@@ -685,7 +673,8 @@ pub fn summary_lines(results: &[JobResult]) -> Vec<String> {
 /// The control node: runs the sweep its `sweep` parameter names, logs each job, and exits 0
 /// when every job has a result (non-zero when any failed).
 pub fn run_control(ctx: &mut NodeContext) -> Result<(), NodeError> {
-    let path = ctx.params.string("sweep");
+    let params: ControlParams = ctx.params.typed()?;
+    let path = params.sweep.clone();
     if path.is_empty() {
         return Err(NodeError::Input {
             what: "parameter sweep".into(),
@@ -693,13 +682,13 @@ pub fn run_control(ctx: &mut NodeContext) -> Result<(), NodeError> {
         });
     }
     let spec = SweepSpec::load(std::path::Path::new(&path))?;
-    if !ctx.params.bool("resume") {
+    if !params.resume {
         ResultStore::open(spec.output_dir())?.clear()?;
     }
-    let worker_timeout = Duration::from_secs_f64(ctx.params.f64("worker_timeout_s"));
-    let startup_timeout = Duration::from_secs_f64(ctx.params.f64("startup_timeout_s"));
+    let worker_timeout = Duration::from_secs_f64(params.worker_timeout_s);
+    let startup_timeout = Duration::from_secs_f64(params.startup_timeout_s);
     ctx.report(NodeState::Running, NodeProgress::default())?;
-    let wait_for = ctx.params.list("wait_for");
+    let wait_for = cardiotwin_runtime::comma_list(&params.wait_for);
     if !ctx.wait_for_nodes(&wait_for, NodeState::Running)? {
         return Ok(());
     }
@@ -851,11 +840,8 @@ pub fn run_worker(ctx: &mut NodeContext) -> Result<(), NodeError> {
                 ..NodeProgress::default()
             },
         )?;
-        let live = LiveStream::open(
-            &ctx.bus,
-            ctx.params.f64("live_view_hz"),
-            ctx.params.f64("vm_stride_ms"),
-        );
+        let params: WorkerParams = ctx.params.typed()?;
+        let live = LiveStream::open(&ctx.bus, params.live_view_hz, params.vm_stride_ms);
         let (job_ref, name_ref, cancel_ref, progress_ref) = (&job, &name, &cancel, &progress);
         let outcome = std::thread::scope(|scope| -> Result<_, NodeError> {
             let handle = scope.spawn(move || match live {
@@ -882,9 +868,9 @@ pub fn run_worker(ctx: &mut NodeContext) -> Result<(), NodeError> {
                 .map_err(|_| NodeError::Compute(format!("job {}: the job thread panicked", job.id)))
         })?;
         let report = match outcome {
-            Err(SweepError::Cancelled) => return Ok(()),
+            Err(SweepError::Job(JobError::Cancelled)) => return Ok(()),
             Ok((result, messages)) => {
-                if ctx.params.bool("publish_results") {
+                if params.publish_results {
                     for mut b in messages.ecg {
                         ecg_pub.publish(&mut b)?;
                     }

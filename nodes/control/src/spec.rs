@@ -4,72 +4,17 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use cardiotwin_pipeline::params::{JOB_NODES, SolverParams, node_specs};
+use cardiotwin_pipeline::{Job, Scenario};
 use cardiotwin_runtime::{ParamSpec, ParamStore};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use crate::SweepError;
 
-/// The study's electrophysiology scenarios (docs/science.md section 1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Scenario {
-    Healthy,
-    IschemiaAnteroseptal,
-    IschemiaInferolateral,
-    InfarctAnteroseptal,
-    InfarctInferolateral,
-}
-
-impl Scenario {
-    pub const ALL: [Scenario; 5] = [
-        Self::Healthy,
-        Self::IschemiaAnteroseptal,
-        Self::IschemiaInferolateral,
-        Self::InfarctAnteroseptal,
-        Self::InfarctInferolateral,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Healthy => "healthy",
-            Self::IschemiaAnteroseptal => "ischemia-anteroseptal",
-            Self::IschemiaInferolateral => "ischemia-inferolateral",
-            Self::InfarctAnteroseptal => "infarct-anteroseptal",
-            Self::InfarctInferolateral => "infarct-inferolateral",
-        }
-    }
-
-    /// The anatomy node's `zone`.
-    pub fn zone(self) -> &'static str {
-        match self {
-            Self::Healthy => "none",
-            Self::IschemiaAnteroseptal | Self::InfarctAnteroseptal => "anteroseptal",
-            Self::IschemiaInferolateral | Self::InfarctInferolateral => "inferolateral",
-        }
-    }
-
-    /// The solver's (and, outside healthy, the anatomy's) `stage`.
-    pub fn stage(self) -> &'static str {
-        match self {
-            Self::Healthy => "healthy",
-            Self::IschemiaAnteroseptal | Self::IschemiaInferolateral => "ischemia",
-            Self::InfarctAnteroseptal | Self::InfarctInferolateral => "infarct",
-        }
-    }
-}
-
-/// The pipeline stages a job runs, named as the node kinds whose parameters they take.
-pub const STAGES: [&str; 5] = ["anatomy", "electrodes", "solver", "ecg", "diagnosis"];
-
-fn stage_specs(stage: &str) -> Vec<ParamSpec> {
-    match stage {
-        "anatomy" => cardiotwin_node_anatomy::param_specs(),
-        "electrodes" => cardiotwin_node_electrodes::param_specs(),
-        "solver" => cardiotwin_node_solver::param_specs(),
-        "ecg" => cardiotwin_node_ecg::param_specs(),
-        _ => cardiotwin_node_diagnosis::param_specs(),
-    }
+/// The declarations of a job node (one of [`JOB_NODES`]).
+fn job_node_specs(kind: &str) -> Vec<ParamSpec> {
+    node_specs(kind).unwrap_or_default()
 }
 
 /// Parameters a job sets from its subject and scenario; a sweep file may not set them.
@@ -94,10 +39,10 @@ struct SweepFile {
     ecg: toml::Table,
     #[serde(default)]
     diagnosis: toml::Table,
-    /// `"stage.param" = [values]`: every combination, times subjects x scenarios.
+    /// `"node.param" = [values]`: every combination, times subjects x scenarios.
     #[serde(default)]
     vary: BTreeMap<String, Vec<toml::Value>>,
-    /// The analysis and report of `cardiotwin study` (cardiotwin-study checks it); a sweep
+    /// The analysis and report of `cardiotwin study` (cardiotwin-analysis checks it); a sweep
     /// runs the same jobs with or without it.
     #[serde(default, rename = "study")]
     _study: toml::Table,
@@ -122,27 +67,10 @@ pub struct SweepSpec {
     pub output: PathBuf,
     pub subjects: Vec<String>,
     pub scenarios: Vec<Scenario>,
-    /// Parameters of every job, per stage.
+    /// Parameters of every job, per node kind.
     pub base: BTreeMap<String, Map<String, Value>>,
-    /// `(stage, parameter, values)` varied over every combination.
+    /// `(node, parameter, values)` varied over every combination.
     pub vary: Vec<(String, String, Vec<Value>)>,
-}
-
-/// One simulation: a subject in a scenario with its parameters; self-contained, so a worker on
-/// another host needs nothing else.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Job {
-    /// Position in the sweep (the Slurm array index).
-    pub index: usize,
-    /// Stable id from the subject, scenario and varied values: the result's file name, so a
-    /// resumed sweep recognises finished work even when the grid was extended.
-    pub id: String,
-    pub subject: String,
-    pub scenario: Scenario,
-    /// `stage.param` = value of the varied parameters.
-    pub varied: BTreeMap<String, Value>,
-    /// Every stage's parameters, complete.
-    pub params: BTreeMap<String, Map<String, Value>>,
 }
 
 fn to_json(v: &toml::Value) -> Value {
@@ -206,33 +134,33 @@ impl SweepSpec {
             &file.diagnosis,
         ];
         let mut base = BTreeMap::new();
-        for (stage, table) in STAGES.iter().zip(tables) {
+        for (node, table) in JOB_NODES.iter().zip(tables) {
             let map: Map<String, Value> =
                 table.iter().map(|(k, v)| (k.clone(), to_json(v))).collect();
             for (s, p) in SET_BY_JOB {
-                if s == *stage && map.contains_key(p) {
+                if s == *node && map.contains_key(p) {
                     return Err(bad(format!(
-                        "{stage}.{p}: set by each job from sweep.subjects and sweep.scenarios"
+                        "{node}.{p}: set by each job from sweep.subjects and sweep.scenarios"
                     )));
                 }
             }
-            ParamStore::new(stage, stage_specs(stage))
+            ParamStore::new(node, job_node_specs(node))
                 .with_values(&map)
-                .map_err(|e| bad(format!("[{stage}]: {e}")))?;
-            base.insert(stage.to_string(), map);
+                .map_err(|e| bad(format!("[{node}]: {e}")))?;
+            base.insert(node.to_string(), map);
         }
         let mut vary = Vec::new();
         for (key, values) in &file.vary {
-            let (stage, param) = key
+            let (node, param) = key
                 .split_once('.')
-                .filter(|(s, _)| STAGES.contains(s))
+                .filter(|(s, _)| JOB_NODES.contains(s))
                 .ok_or_else(|| {
                     bad(format!(
-                        "vary.{key:?}: expected \"<stage>.<parameter>\" with a stage of {}",
-                        STAGES.join(", ")
+                        "vary.{key:?}: expected \"<node>.<parameter>\" with a node of {}",
+                        JOB_NODES.join(", ")
                     ))
                 })?;
-            if SET_BY_JOB.contains(&(stage, param)) {
+            if SET_BY_JOB.contains(&(node, param)) {
                 return Err(bad(format!(
                     "vary.{key:?}: set by each job from sweep.subjects and sweep.scenarios"
                 )));
@@ -240,14 +168,14 @@ impl SweepSpec {
             if values.is_empty() {
                 return Err(bad(format!("vary.{key:?}: no values")));
             }
-            let mut store = ParamStore::new(stage, stage_specs(stage));
+            let mut store = ParamStore::new(node, job_node_specs(node));
             for v in values {
                 store
                     .set(param, &to_json(v))
                     .map_err(|e| bad(format!("vary.{key:?}: {e}")))?;
             }
             vary.push((
-                stage.to_string(),
+                node.to_string(),
                 param.to_string(),
                 values.iter().map(to_json).collect(),
             ));
@@ -263,10 +191,10 @@ impl SweepSpec {
         };
         // Every job's parameters are checked now, before any work starts.
         for job in spec.jobs() {
-            for stage in STAGES {
-                ParamStore::new(stage, stage_specs(stage))
-                    .with_values(&job.params[stage])
-                    .map_err(|e| bad(format!("job {}: [{stage}]: {e}", job.id)))?;
+            for node in JOB_NODES {
+                ParamStore::new(node, job_node_specs(node))
+                    .with_values(&job.params[node])
+                    .map_err(|e| bad(format!("job {}: [{node}]: {e}", job.id)))?;
             }
         }
         Ok(spec)
@@ -275,13 +203,13 @@ impl SweepSpec {
     /// Every job, subjects outermost, then scenarios, then the varied parameters.
     pub fn jobs(&self) -> Vec<Job> {
         let mut combos: Vec<BTreeMap<String, Value>> = vec![BTreeMap::new()];
-        for (stage, param, values) in &self.vary {
+        for (node, param, values) in &self.vary {
             combos = combos
                 .into_iter()
                 .flat_map(|c| {
                     values.iter().map(move |v| {
                         let mut c = c.clone();
-                        c.insert(format!("{stage}.{param}"), v.clone());
+                        c.insert(format!("{node}.{param}"), v.clone());
                         c
                     })
                 })
@@ -303,20 +231,21 @@ impl SweepSpec {
                         .or_default()
                         .insert("stage".into(), scenario.stage().into());
                     for (k, v) in varied {
-                        if let Some((stage, param)) = k.split_once('.') {
+                        if let Some((node, param)) = k.split_once('.') {
                             params
-                                .entry(stage.into())
+                                .entry(node.into())
                                 .or_default()
                                 .insert(param.into(), v.clone());
                         }
                     }
                     // The beat delineated is the protocol's last, unless the file says.
-                    let solver = ParamStore::new("solver", stage_specs("solver"))
+                    let solver = ParamStore::new("solver", job_node_specs("solver"))
                         .with_values(&params["solver"])
-                        .ok();
+                        .ok()
+                        .and_then(|s| s.typed::<SolverParams>().ok());
                     let diagnosis = params.entry("diagnosis".into()).or_default();
                     if let Some(s) = solver.filter(|_| !diagnosis.contains_key("beat_start_ms")) {
-                        let last = (s.i64("beats") - 1).max(0) as f64 * s.f64("bcl_ms");
+                        let last = (s.beats - 1).max(0) as f64 * s.bcl_ms;
                         diagnosis.insert("beat_start_ms".into(), last.into());
                     }
                     let mut id = format!("{}_{}", slug(subject), scenario.name());
@@ -345,61 +274,6 @@ impl SweepSpec {
     }
 }
 
-/// Parameters that name a file on the machine that runs the job: a job that came over the
-/// network may not choose them (the worker's own defaults apply).
-const WORKER_PATHS: [(&str, &str); 1] = [("solver", "prepace_cache")];
-
-impl Job {
-    /// Checks a job that arrived over the bus as the sweep file's jobs are checked when the
-    /// file is read, plus what a file on this machine may do and a stranger may not: its id
-    /// is short and file-name safe, every stage is known and every stage's parameters
-    /// validate, and it names no path on this machine (`solver.prepace_cache`).
-    pub fn check_remote(&self) -> Result<(), SweepError> {
-        let fail = |message: String| SweepError::Job {
-            job: self.id.chars().take(80).collect(),
-            message,
-        };
-        let safe = |c: char| c.is_ascii_alphanumeric() || "._=+-".contains(c);
-        if self.id.is_empty() || self.id.len() > 200 || !self.id.chars().all(safe) {
-            return Err(fail(format!(
-                "job id {:?}: expected 1 to 200 letters, digits or ._=+-",
-                self.id.chars().take(80).collect::<String>()
-            )));
-        }
-        for (stage, values) in &self.params {
-            if !STAGES.contains(&stage.as_str()) {
-                return Err(fail(format!(
-                    "unknown stage [{stage}] (expected {})",
-                    STAGES.join(", ")
-                )));
-            }
-            for (s, name) in WORKER_PATHS {
-                let named = values
-                    .get(name)
-                    .is_some_and(|v| v.as_str().is_none_or(|p| !p.is_empty()));
-                if s == stage && named {
-                    return Err(fail(format!(
-                        "[{stage}] {name}: a job from the network may not name a file on the worker"
-                    )));
-                }
-            }
-            self.store(stage)?;
-        }
-        Ok(())
-    }
-
-    /// This job's parameters of one stage, checked.
-    pub fn store(&self, stage: &str) -> Result<ParamStore, SweepError> {
-        let empty = Map::new();
-        ParamStore::new(stage, stage_specs(stage))
-            .with_values(self.params.get(stage).unwrap_or(&empty))
-            .map_err(|e| SweepError::Job {
-                job: self.id.clone(),
-                message: format!("[{stage}]: {e}"),
-            })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -424,7 +298,7 @@ bcl_ms = 500.0
 "#;
 
     /// Every job of a file passes the remote check; the same job tampered with in transit
-    /// (a path on the worker, an unknown stage, a bad value, a hostile id) is refused with
+    /// (a path on the worker, an unknown node, a bad value, a hostile id) is refused with
     /// what is wrong named.
     #[test]
     fn jobs_from_the_network_are_checked_like_a_file() {
@@ -451,7 +325,7 @@ bcl_ms = 500.0
         let e = refused(&|j| {
             j.params.insert("shell".into(), Map::new());
         });
-        assert!(e.contains("unknown stage [shell]"), "{e}");
+        assert!(e.contains("unknown node [shell]"), "{e}");
         let e = refused(&|j| {
             j.params
                 .get_mut("anatomy")
@@ -480,7 +354,12 @@ bcl_ms = 500.0
         assert_eq!(j.params["solver"]["stage"], "ischemia");
         assert_eq!(j.params["solver"]["dt_ms"], 0.1);
         assert_eq!(j.params["diagnosis"]["beat_start_ms"], 500.0, "last beat");
-        assert_eq!(j.store("anatomy").expect("valid").f64("spacing_mm"), 4.0);
+        assert_eq!(
+            j.params_of::<cardiotwin_pipeline::HeartParams>()
+                .expect("valid")
+                .spacing_mm,
+            4.0
+        );
     }
 
     #[test]

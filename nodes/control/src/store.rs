@@ -9,7 +9,8 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use crate::SweepError;
-use crate::job::JobResult;
+use cardiotwin_pipeline::job::JobError;
+use cardiotwin_pipeline::job::JobResult;
 
 /// `<output>/jobs/<job id>.json`, plus `results.csv` and `results.jsonl`.
 #[derive(Debug, Clone)]
@@ -96,9 +97,11 @@ impl ResultStore {
             return Ok(false);
         }
         let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-        let json = serde_json::to_vec_pretty(result).map_err(|e| SweepError::Job {
-            job: result.job_id.clone(),
-            message: e.to_string(),
+        let json = serde_json::to_vec_pretty(result).map_err(|e| {
+            SweepError::from(JobError::Failed {
+                job: result.job_id.clone(),
+                message: e.to_string(),
+            })
         })?;
         std::fs::write(&tmp, json).map_err(io_err(&tmp))?;
         std::fs::rename(&tmp, &path).map_err(io_err(&path))?;
@@ -250,8 +253,8 @@ fn write_whole(path: &Path, bytes: &[u8]) -> Result<(), SweepError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::job::{JobResult, LeadResult, SetResult};
-    use crate::spec::Scenario;
+    use cardiotwin_pipeline::Scenario;
+    use cardiotwin_pipeline::job::{JobResult, LeadResult, SetResult};
 
     fn result(id: &str, index: usize, worker: &str) -> JobResult {
         JobResult {

@@ -30,6 +30,7 @@
 mod error;
 mod file;
 mod report;
+pub mod resources;
 mod supervise;
 mod sys;
 

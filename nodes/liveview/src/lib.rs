@@ -29,14 +29,14 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use cardiotwin_msgs::foxglove::{self as views, EcgPlots, ViewMessage, Views};
+use cardiotwin_msgs::params::NodeParams;
 use cardiotwin_msgs::topics::{PARAMS_PREFIX, TypeInfo, channel_topic, type_for_topic};
 use cardiotwin_msgs::vm_frame::VmFrameView;
 use cardiotwin_msgs::{Message, NodeStatus, ParamDecl, Params};
 use cardiotwin_runtime::bus::check_name;
 use cardiotwin_runtime::readers::{DRAIN_LIMIT, Incoming, KeepFn, Readers};
 use cardiotwin_runtime::{
-    AppliesAt, BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamClient, ParamSpec,
-    TypedValue,
+    BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamClient, ParamSpec, TypedValue,
 };
 use crossbeam_channel::{Receiver, Sender, unbounded};
 use foxglove::websocket::{
@@ -54,37 +54,25 @@ pub const KIND: &str = "liveview";
 /// How long a parameter edit waits for the node's answer.
 const PARAM_TIMEOUT: Duration = Duration::from_secs(5);
 
+cardiotwin_msgs::node_params! {
+    /// The live view's parameters.
+    pub struct LiveViewParams for "liveview" {
+        /// interface the WebSocket server listens on: 127.0.0.1 keeps it on this host, 0.0.0.0
+        /// opens it to the network
+        address: String = "127.0.0.1", Restart;
+        /// WebSocket port (Foxglove: Open connection, ws://localhost:8765); 0 picks a free one,
+        /// the node's status says which
+        port: i64 = 8765, Restart, min 0, max 65535;
+        /// at most this many heart point clouds a second while Vm frames stream
+        heart_hz: f64 = 10.0, NextStep, unit "Hz", min 0.1, max 60.0;
+        /// every_set (a plot topic per electrode placement) or baseline (the baseline placement
+        /// only)
+        ecg_plots: String = "every_set", Restart;
+    }
+}
+
 pub fn param_specs() -> Vec<ParamSpec> {
-    vec![
-        ParamSpec::string(
-            "address",
-            "127.0.0.1",
-            AppliesAt::Restart,
-            "interface the WebSocket server listens on: 127.0.0.1 keeps it on this host, 0.0.0.0 opens it to the network",
-        ),
-        ParamSpec::i64(
-            "port",
-            8765,
-            "",
-            (Some(0.0), Some(65535.0)),
-            AppliesAt::Restart,
-            "WebSocket port (Foxglove: Open connection, ws://localhost:8765); 0 picks a free one, the node's status says which",
-        ),
-        ParamSpec::f64(
-            "heart_hz",
-            10.0,
-            "Hz",
-            (Some(0.1), Some(60.0)),
-            AppliesAt::NextStep,
-            "at most this many heart point clouds a second while Vm frames stream",
-        ),
-        ParamSpec::string(
-            "ecg_plots",
-            "every_set",
-            AppliesAt::Restart,
-            "every_set (a plot topic per electrode placement) or baseline (the baseline placement only)",
-        ),
-    ]
+    LiveViewParams::specs()
 }
 
 /// The bus topics served as CDR besides the views (Vm frames only through the heart view).
@@ -606,13 +594,13 @@ impl LiveView {
 
 /// Serves the session to Foxglove until shutdown.
 pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
-    let p = &ctx.params;
-    let address = p.string("address");
-    let port = u16::try_from(p.i64("port")).map_err(|_| NodeError::Input {
+    let p: LiveViewParams = ctx.params.typed()?;
+    let address = p.address.clone();
+    let port = u16::try_from(p.port).map_err(|_| NodeError::Input {
         what: "parameter port".into(),
-        reason: format!("{}: expected 0 to 65535", p.i64("port")),
+        reason: format!("{}: expected 0 to 65535", p.port),
     })?;
-    let ecg_plots = match p.string("ecg_plots").as_str() {
+    let ecg_plots = match p.ecg_plots.as_str() {
         "every_set" => EcgPlots::EverySet,
         "baseline" => EcgPlots::Baseline,
         other => {
@@ -622,7 +610,7 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             });
         }
     };
-    let heart_interval = Arc::new(AtomicU64::new(heart_interval_ns(p.f64("heart_hz"))));
+    let heart_interval = Arc::new(AtomicU64::new(heart_interval_ns(p.heart_hz)));
     let params = ParamState::default();
     let (edits_tx, edits_rx) = unbounded();
     let (subs_tx, subs_rx) = unbounded();
@@ -761,7 +749,7 @@ fn serve(
         )?;
         if changed.iter().any(|c| c == "heart_hz") {
             live.heart_interval_ns.store(
-                heart_interval_ns(ctx.params.f64("heart_hz")),
+                heart_interval_ns(ctx.params.typed::<LiveViewParams>()?.heart_hz),
                 Ordering::Relaxed,
             );
         }

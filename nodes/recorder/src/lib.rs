@@ -31,11 +31,12 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use cardiotwin_msgs::foxglove;
+use cardiotwin_msgs::params::NodeParams;
 use cardiotwin_msgs::topics::{PARAMS_PREFIX, TypeInfo, type_for_topic};
 use cardiotwin_msgs::{Message, NodeStatus, Params};
 use cardiotwin_runtime::bus::wall_time_ns;
 use cardiotwin_runtime::readers::{DRAIN_LIMIT, Incoming, Readers, keep_vm_stride};
-use cardiotwin_runtime::{AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec};
+use cardiotwin_runtime::{NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, comma_list};
 
 pub use bag::{BagWriter, FinishedBag};
 pub use error::BagError;
@@ -46,67 +47,37 @@ pub const KIND: &str = "recorder";
 /// The git revision this binary was built from, when the build knew it.
 pub const GIT_REVISION: Option<&str> = option_env!("CARDIOTWIN_GIT_REVISION");
 
+cardiotwin_msgs::node_params! {
+    /// The recorder's parameters.
+    pub struct RecorderParams for "recorder" {
+        /// comma-separated bus topics to record; empty: all of them. "params" includes every
+        /// node's params-<node> topic
+        topics: String = "", Restart;
+        /// keep every Nth VmFrame (by header sequence; the final frame always); 0: record no
+        /// VmFrame and do not subscribe to vm
+        vm_stride: i64 = 10, Restart, unit "frames", min 0, max 1e6;
+        /// output path; empty: bags/<session>.mcap (rosbag2 layout: the folder
+        /// bags/<session>/)
+        bag: String = "", Restart;
+        /// mcap (one file) or rosbag2 (a folder with <name>_0.mcap and metadata.yaml)
+        layout: String = "mcap", Restart;
+        /// also write JSON views Foxglove renders (ECG plot, heart point cloud, electrodes);
+        /// mcap layout only
+        foxglove_views: bool = false, Restart;
+        /// with foxglove_views: one heart point cloud per this many recorded VmFrames
+        heart_vm_stride: i64 = 5, Restart, unit "frames", min 1, max 1e6;
+        /// comma-separated node names whose params-<node> topics are subscribed at start;
+        /// other nodes are found on the status topic
+        nodes: String = "", Restart;
+        /// launch file text to store in the session metadata
+        launch_text: String = "", Restart;
+        /// launch file to read and store in the session metadata (when launch_text is empty)
+        launch_file: String = "", Restart;
+    }
+}
+
 pub fn param_specs() -> Vec<ParamSpec> {
-    vec![
-        ParamSpec::string(
-            "topics",
-            "",
-            AppliesAt::Restart,
-            "comma-separated bus topics to record; empty: all of them. \"params\" includes every node's params-<node> topic",
-        ),
-        ParamSpec::i64(
-            "vm_stride",
-            10,
-            "frames",
-            (Some(0.0), Some(1e6)),
-            AppliesAt::Restart,
-            "keep every Nth VmFrame (by header sequence; the final frame always); 0: record no VmFrame and do not subscribe to vm",
-        ),
-        ParamSpec::string(
-            "bag",
-            "",
-            AppliesAt::Restart,
-            "output path; empty: bags/<session>.mcap (rosbag2 layout: the folder bags/<session>/)",
-        ),
-        ParamSpec::string(
-            "layout",
-            "mcap",
-            AppliesAt::Restart,
-            "mcap (one file) or rosbag2 (a folder with <name>_0.mcap and metadata.yaml)",
-        ),
-        ParamSpec::bool(
-            "foxglove_views",
-            false,
-            AppliesAt::Restart,
-            "also write JSON views Foxglove renders (ECG plot, heart point cloud, electrodes); mcap layout only",
-        ),
-        ParamSpec::i64(
-            "heart_vm_stride",
-            5,
-            "frames",
-            (Some(1.0), Some(1e6)),
-            AppliesAt::Restart,
-            "with foxglove_views: one heart point cloud per this many recorded VmFrames",
-        ),
-        ParamSpec::string(
-            "nodes",
-            "",
-            AppliesAt::Restart,
-            "comma-separated node names whose params-<node> topics are subscribed at start; other nodes are found on the status topic",
-        ),
-        ParamSpec::string(
-            "launch_text",
-            "",
-            AppliesAt::Restart,
-            "launch file text to store in the session metadata",
-        ),
-        ParamSpec::string(
-            "launch_file",
-            "",
-            AppliesAt::Restart,
-            "launch file to read and store in the session metadata (when launch_text is empty)",
-        ),
-    ]
+    RecorderParams::specs()
 }
 
 /// One subscription: its topic, type, and the MCAP channel it is recorded on (none for the
@@ -305,8 +276,8 @@ struct RecordingPlan {
 
 impl RecordingPlan {
     fn from_params(ctx: &NodeContext) -> Result<Self, NodeError> {
-        let p = &ctx.params;
-        let layout = p.string("layout");
+        let p: RecorderParams = ctx.params.typed()?;
+        let layout = p.layout.clone();
         let rosbag2 = match layout.as_str() {
             "mcap" => false,
             "rosbag2" => true,
@@ -317,14 +288,14 @@ impl RecordingPlan {
                 });
             }
         };
-        let want_views = p.bool("foxglove_views");
+        let want_views = p.foxglove_views;
         if want_views && rosbag2 {
             return Err(NodeError::Input {
                 what: "parameter foxglove_views".into(),
                 reason: "needs layout = \"mcap\": rosbag2 readers (rosbags) refuse a bag holding JSON channels".into(),
             });
         }
-        let requested = p.list("topics");
+        let requested = comma_list(&p.topics);
         let topics: Vec<String> = if requested.is_empty() {
             cardiotwin_msgs::ALL_TOPICS
                 .iter()
@@ -333,15 +304,15 @@ impl RecordingPlan {
         } else {
             requested
         };
-        let path = bag_path(&p.string("bag"), ctx.bus.session(), rosbag2);
+        let path = bag_path(&p.bag, ctx.bus.session(), rosbag2);
         let (dir, file) = if rosbag2 {
             let (d, f) = rosbag2::layout(&path);
             (Some(d), f)
         } else {
             (None, path.clone())
         };
-        let launch_file = p.string("launch_file");
-        let mut launch_text = p.string("launch_text");
+        let launch_file = p.launch_file.clone();
+        let mut launch_text = p.launch_text.clone();
         if launch_text.is_empty() && !launch_file.is_empty() {
             match std::fs::read_to_string(&launch_file) {
                 Ok(t) => launch_text = t,
@@ -350,18 +321,22 @@ impl RecordingPlan {
         }
         Ok(Self {
             want_views,
-            vm_stride: u64::try_from(p.i64("vm_stride")).unwrap_or(0),
-            heart_vm_stride: u64::try_from(p.i64("heart_vm_stride")).unwrap_or(1),
+            vm_stride: u64::try_from(p.vm_stride).unwrap_or(0),
+            heart_vm_stride: u64::try_from(p.heart_vm_stride).unwrap_or(1),
             topics,
             dir,
             file,
             launch_file,
             launch_text,
-            nodes: p.list("nodes"),
+            nodes: comma_list(&p.nodes),
             recorder_params: param_specs()
                 .iter()
                 .filter(|s| s.name != "launch_text")
-                .filter_map(|s| p.get(s.name).map(|v| (s.name.to_string(), v.clone())))
+                .filter_map(|s| {
+                    ctx.params
+                        .get(s.name)
+                        .map(|v| (s.name.to_string(), v.clone()))
+                })
                 .collect(),
         })
     }

@@ -22,12 +22,13 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::net::IpAddr;
 use std::time::Duration;
 
+use cardiotwin_msgs::params::NodeParams;
 use cardiotwin_msgs::topics::{PARAMS_PREFIX, TypeInfo, all_types, channel_topic, type_for_topic};
 use cardiotwin_msgs::{Message, NodeStatus, Params};
 use cardiotwin_runtime::bus::{ZenohConfig, ZenohMode, check_name};
 use cardiotwin_runtime::readers::{DRAIN_LIMIT, Incoming, Readers};
 use cardiotwin_runtime::{
-    AppliesAt, NodeContext, NodeError, NodeProgress, NodeState, ParamClient, ParamSpec,
+    NodeContext, NodeError, NodeProgress, NodeState, ParamClient, ParamSpec, comma_list,
 };
 
 use crate::dds::{DdsBridge, Declared};
@@ -42,59 +43,34 @@ pub const NAMESPACE: &str = "/cardiotwin";
 /// frame: ask for `vm` by name).
 pub const DEFAULT_TOPICS: &str = "anatomy,electrodes,activation,ecg,diagnosis,status";
 
+cardiotwin_msgs::node_params! {
+    /// The ROS 2 bridge's parameters.
+    pub struct Ros2Params for "ros2" {
+        /// comma-separated bus topics mirrored to ROS 2 as /cardiotwin/<topic>
+        topics: String = DEFAULT_TOPICS, Restart;
+        /// the ROS 2 distribution of the peers: jazzy or kilted (the conventions this build
+        /// speaks: 16-byte GIDs, REP-2016 type hashes); humble is refused
+        distro: String = "kilted", Restart;
+        /// ROS_DOMAIN_ID of the peers
+        domain_id: i64 = 0, Restart, min 0, max 232;
+        /// mirror over DDS (ros2-client) and serve the nodes' parameters as ROS 2 parameters
+        dds: bool = true, Restart;
+        /// comma-separated addresses of the interfaces DDS discovers and sends on; 127.0.0.1
+        /// keeps ROS 2 traffic on this host
+        dds_interfaces: String = "127.0.0.1", Restart;
+        /// also publish the topics the way rmw_zenoh does (key expressions, attachments,
+        /// liveliness tokens, type hashes)
+        rmw_zenoh: bool = false, Restart;
+        /// comma-separated Zenoh endpoints to connect to for rmw_zenoh (its router listens on
+        /// 7447)
+        zenoh_connect: String = "tcp/127.0.0.1:7447", Restart;
+        /// comma-separated Zenoh endpoints to listen on for rmw_zenoh peers; empty: none
+        zenoh_listen: String = "", Restart;
+    }
+}
+
 pub fn param_specs() -> Vec<ParamSpec> {
-    vec![
-        ParamSpec::string(
-            "topics",
-            DEFAULT_TOPICS,
-            AppliesAt::Restart,
-            "comma-separated bus topics mirrored to ROS 2 as /cardiotwin/<topic>",
-        ),
-        ParamSpec::string(
-            "distro",
-            "kilted",
-            AppliesAt::Restart,
-            "the ROS 2 distribution of the peers: jazzy or kilted (the conventions this build speaks: 16-byte GIDs, REP-2016 type hashes); humble is refused",
-        ),
-        ParamSpec::i64(
-            "domain_id",
-            0,
-            "",
-            (Some(0.0), Some(232.0)),
-            AppliesAt::Restart,
-            "ROS_DOMAIN_ID of the peers",
-        ),
-        ParamSpec::bool(
-            "dds",
-            true,
-            AppliesAt::Restart,
-            "mirror over DDS (ros2-client) and serve the nodes' parameters as ROS 2 parameters",
-        ),
-        ParamSpec::string(
-            "dds_interfaces",
-            "127.0.0.1",
-            AppliesAt::Restart,
-            "comma-separated addresses of the interfaces DDS discovers and sends on; 127.0.0.1 keeps ROS 2 traffic on this host",
-        ),
-        ParamSpec::bool(
-            "rmw_zenoh",
-            false,
-            AppliesAt::Restart,
-            "also publish the topics the way rmw_zenoh does (key expressions, attachments, liveliness tokens, type hashes)",
-        ),
-        ParamSpec::string(
-            "zenoh_connect",
-            "tcp/127.0.0.1:7447",
-            AppliesAt::Restart,
-            "comma-separated Zenoh endpoints to connect to for rmw_zenoh (its router listens on 7447)",
-        ),
-        ParamSpec::string(
-            "zenoh_listen",
-            "",
-            AppliesAt::Restart,
-            "comma-separated Zenoh endpoints to listen on for rmw_zenoh peers; empty: none",
-        ),
-    ]
+    Ros2Params::specs()
 }
 
 /// A cardiotwin node's parameters on DDS and the mirrored topics, or why the settings are wrong.
@@ -127,9 +103,10 @@ pub fn check_distro(distro: &str) -> Result<(), String> {
 }
 
 impl Settings {
-    pub fn from_params(p: &cardiotwin_runtime::ParamStore) -> Result<Self, NodeError> {
-        check_distro(&p.string("distro")).map_err(|r| input("distro", r))?;
-        let topics = p.list("topics");
+    pub fn from_params(store: &cardiotwin_runtime::ParamStore) -> Result<Self, NodeError> {
+        let p: Ros2Params = store.typed()?;
+        check_distro(&p.distro).map_err(|r| input("distro", r))?;
+        let topics = comma_list(&p.topics);
         if topics.is_empty() {
             return Err(input("topics", "names no topic".into()));
         }
@@ -145,15 +122,10 @@ impl Settings {
                 ));
             }
         }
-        let domain_id = u32::try_from(p.i64("domain_id")).map_err(|_| {
-            input(
-                "domain_id",
-                format!("{}: expected 0 to 232", p.i64("domain_id")),
-            )
-        })?;
-        let dds_interfaces = if p.bool("dds") {
-            let addrs = p
-                .list("dds_interfaces")
+        let domain_id = u32::try_from(p.domain_id)
+            .map_err(|_| input("domain_id", format!("{}: expected 0 to 232", p.domain_id)))?;
+        let dds_interfaces = if p.dds {
+            let addrs = comma_list(&p.dds_interfaces)
                 .iter()
                 .map(|a| {
                     a.parse::<IpAddr>()
@@ -167,10 +139,10 @@ impl Settings {
         } else {
             None
         };
-        let rmw_zenoh = p.bool("rmw_zenoh").then(|| ZenohConfig {
+        let rmw_zenoh = p.rmw_zenoh.then(|| ZenohConfig {
             mode: ZenohMode::Peer,
-            listen: p.list("zenoh_listen"),
-            connect: p.list("zenoh_connect"),
+            listen: comma_list(&p.zenoh_listen),
+            connect: comma_list(&p.zenoh_connect),
             config_file: None,
             gossip: true,
         });

@@ -520,3 +520,30 @@ pub fn open_feed(transport: TransportKind, zenoh: &ZenohConfig) -> Result<Feed, 
         _ => Feed::Iox(IoxFeed::new()?),
     })
 }
+
+/// Every iceoryx2 file there is: shared memory and the node and service records.
+pub fn iceoryx2_files() -> std::collections::BTreeSet<String> {
+    let mut out = std::collections::BTreeSet::new();
+    let mut walk = vec![std::path::PathBuf::from("/tmp/iceoryx2")];
+    if let Ok(d) = std::fs::read_dir("/dev/shm") {
+        for e in d.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with("iox2_") {
+                out.insert(format!("/dev/shm/{name}"));
+            }
+        }
+    }
+    while let Some(dir) = walk.pop() {
+        if let Ok(d) = std::fs::read_dir(&dir) {
+            for e in d.flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    walk.push(p);
+                } else {
+                    out.insert(p.display().to_string());
+                }
+            }
+        }
+    }
+    out
+}

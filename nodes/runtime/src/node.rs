@@ -357,6 +357,21 @@ pub enum NodeError {
     Compute(String),
     #[error(transparent)]
     Lost(#[from] crate::stream::StreamLoss),
+    /// A stage library's failure (cardiotwin-pipeline's), as it says it.
+    #[error(transparent)]
+    Library(Box<dyn std::error::Error + Send + Sync>),
+}
+
+impl NodeError {
+    /// A library's error, for `.map_err(NodeError::library)`.
+    pub fn library(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Library(Box::new(e))
+    }
+
+    /// A failed computation, for `.map_err(NodeError::compute)`.
+    pub fn compute(e: impl std::fmt::Display) -> Self {
+        Self::Compute(e.to_string())
+    }
 }
 
 impl NodeContext {

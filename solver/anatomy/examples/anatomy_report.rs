@@ -5,8 +5,9 @@
 //! `cargo run -p cardiotwin-anatomy --example anatomy_report -- [spacing_mm] [out_dir]`
 //! (run from the workspace; the data is read from the repository's `data/`).
 
+use cardiotwin_anatomy::TissueStage;
 use cardiotwin_anatomy::dti::Dti004;
-use cardiotwin_anatomy::infarct::{self, InfarctLocation, InfarctRequest, Stage};
+use cardiotwin_anatomy::infarct::{self, InfarctLocation, InfarctRequest};
 use cardiotwin_anatomy::vtk::{self, VtkEncoding};
 use cardiotwin_anatomy::vtp::VtpSurface;
 use cardiotwin_anatomy::{AnatomyError, Heart, ParametricSpec, Sex};
@@ -19,7 +20,7 @@ fn report(name: &str, heart: &Heart, seconds: f64, out: Option<&Path>) -> Result
     let mut h = heart.clone();
     let zone = infarct::apply(
         &mut h,
-        &InfarctRequest::new(InfarctLocation::Anteroseptal, Stage::Infarct, 0.16),
+        &InfarctRequest::new(InfarctLocation::Anteroseptal, TissueStage::Infarct, 0.16),
     )?;
     println!(
         "{name:<16} {:>8} cells  {:>7.1} ml  centre {:>6.1} {:>6.1} {:>6.1} mm  spin {:>6.1} vert {:>6.1} tilt {:>6.1} deg  built in {seconds:.2} s; AS 16%: radii ab {:.3} rt {:.3}",

@@ -137,7 +137,7 @@ pub fn endocardial_layer(mesh: &VoxelMesh, uvc: &Uvc, rules: &TissueRules) -> Ve
         .collect()
 }
 
-/// Sets `cell_type`, `conductivity_scale` (fast layer) and `iks_scale` from the coordinates,
+/// Sets `cell_type`, `conductivity_multiplier` (fast layer) and `iks_scale` from the coordinates,
 /// and returns the endocardial layer it found (the Purkinje-like schedule runs over it).
 /// Zones and their conductivity are left to [`crate::infarct`].
 pub fn apply_tissue_rules(mesh: &mut VoxelMesh, uvc: &Uvc, rules: &TissueRules) -> Vec<bool> {
@@ -174,7 +174,7 @@ fn set_tissue(mesh: &mut VoxelMesh, uvc: &Uvc, rules: &TissueRules, layer: &[boo
         } else {
             CellType::Mid
         };
-        mesh.conductivity_scale[c] = if in_layer { fast } else { 1.0 };
+        mesh.conductivity_multiplier[c] = if in_layer { fast } else { 1.0 };
         mesh.iks_scale[c] = rules.iks.factor(f64::from(uvc.ab[c])) as f32;
     }
 }

@@ -6,7 +6,7 @@
 use crate::fields::rt_distance;
 use crate::math::{self, Vec3};
 use crate::{AnatomyError, Heart};
-use cardiotwin_solver::Zone;
+use cardiotwin_solver::{TissueStage, Zone};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -30,19 +30,13 @@ impl InfarctLocation {
     }
 }
 
-/// Stage of the occlusion: which remodelling the solver applies and whether conduction slows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum Stage {
-    /// Hours: the whole zone ischemic, conductivity unchanged (paper Methods).
-    AcuteIschemia,
-    /// Weeks: core and border zone, conductivity halved in both.
-    Infarct,
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InfarctRequest {
     pub location: InfarctLocation,
-    pub stage: Stage,
+    /// The occlusion's stage: acute ischemia (hours: the whole zone ischemic, conductivity
+    /// unchanged, paper Methods) or infarct (weeks: core and border zone, conductivity halved
+    /// in both). A zone has no healthy stage.
+    pub stage: TissueStage,
     /// Fraction of the myocardium affected (core + border zone); the paper's ischemia affects
     /// 16% ([`InfarctRequest::PAPER_FRACTION`]).
     pub fraction: f64,
@@ -77,7 +71,7 @@ impl InfarctRequest {
     /// 93.8 / 103.2 ms.
     pub const INFARCT_PURKINJE_SPEED_FRACTION: f64 = 0.43;
 
-    pub fn new(location: InfarctLocation, stage: Stage, fraction: f64) -> Self {
+    pub fn new(location: InfarctLocation, stage: TissueStage, fraction: f64) -> Self {
         Self {
             location,
             stage,
@@ -116,7 +110,7 @@ fn eligible(heart: &Heart, c: usize) -> bool {
     heart.uvc.region(c) != crate::Region::RvFreeWall
 }
 
-/// Places the zone, sets `mesh.zone` (others reset to healthy) and, for [`Stage::Infarct`],
+/// Places the zone, sets `mesh.zone` (others reset to healthy) and, for [`TissueStage::Infarct`],
 /// conductivity 0.5 (absolute: infarcted endocardium loses the fast layer) in core and border
 /// zone; conductivity elsewhere is restored from the heart's tissue rules, and the
 /// Purkinje-like schedule is made anew through the zone
@@ -129,6 +123,13 @@ pub fn apply(heart: &mut Heart, req: &InfarctRequest) -> Result<InfarctZone, Ana
         1.0,
         "the infarct's Purkinje speed over the healthy one, 0 (none) to 1",
     )?;
+    if req.stage == TissueStage::Healthy {
+        return Err(AnatomyError::Parameter {
+            name: "stage",
+            value: f64::NAN,
+            reason: "a zone is acutely ischemic or infarcted, not healthy",
+        });
+    }
     let zone = locate(heart, req)?;
     let layer = crate::fields::apply_tissue_rules(&mut heart.mesh, &heart.uvc, &heart.tissue_rules);
     heart.mesh.zone.iter_mut().for_each(|z| *z = Zone::Healthy);
@@ -138,9 +139,9 @@ pub fn apply(heart: &mut Heart, req: &InfarctRequest) -> Result<InfarctZone, Ana
     for &c in &zone.border_cells {
         heart.mesh.zone[c as usize] = Zone::BorderZone;
     }
-    if req.stage == Stage::Infarct {
+    if req.stage == TissueStage::Infarct {
         for &c in zone.core_cells.iter().chain(&zone.border_cells) {
-            heart.mesh.conductivity_scale[c as usize] = 0.5;
+            heart.mesh.conductivity_multiplier[c as usize] = 0.5;
         }
     }
     reschedule(heart, req, &layer);
@@ -151,7 +152,7 @@ pub fn apply(heart: &mut Heart, req: &InfarctRequest) -> Result<InfarctZone, Ana
 /// (healthy where it is not an infarct), so that a heart given another zone gets its own
 /// schedule back.
 fn reschedule(heart: &mut Heart, req: &InfarctRequest, layer: &[bool]) {
-    let infarct = req.stage == Stage::Infarct;
+    let infarct = req.stage == TissueStage::Infarct;
     let fraction = req.purkinje_speed_fraction;
     let in_zone = |c: usize| heart.mesh.zone[c] != Zone::Healthy;
     let speed: Option<Vec<f64>> = (infarct && fraction > 0.0).then(|| {

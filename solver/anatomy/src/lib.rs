@@ -26,19 +26,19 @@ pub mod error;
 pub mod fields;
 pub mod infarct;
 pub mod math;
-pub mod message;
 pub mod parametric;
 mod spatial;
 pub mod vtk;
 pub mod vtp;
 
+pub use cardiotwin_solver::TissueStage;
 pub use cardiotwin_solver::VoxelMesh;
 pub use electrodes::{Electrode, ElectrodeSet, Transform, TransformGrid};
 pub use error::{AnatomyError, ParseError};
 pub use fields::{
     ActivationSite, ActivationSiteSpec, EndocardialActivation, StimulusSchedule, TissueRules,
 };
-pub use infarct::{InfarctLocation, InfarctRequest, InfarctZone, Stage};
+pub use infarct::{InfarctLocation, InfarctRequest, InfarctZone};
 pub use parametric::{Cohort, CohortGroup, CohortSubject, ParametricSpec};
 
 use math::{Mat3, Vec3};

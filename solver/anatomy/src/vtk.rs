@@ -80,7 +80,7 @@ impl<W: Write> Out<W> {
 
 /// Writes `heart` as a legacy VTK unstructured grid of VTK_VOXEL cells (corners shared), with
 /// cell data: ab, tm, rt, tv, cell_type (0 endo, 1 mid, 2 epi), zone (0 healthy, 1 border zone,
-/// 2 core), conductivity_scale, iks_scale, activation (index + 1 of the activation site a cell
+/// 2 core), conductivity_multiplier, iks_scale, activation (index + 1 of the activation site a cell
 /// belongs to, 0 none) and the fibre, sheet and normal vectors. Coordinates are mm in the
 /// heart's frame.
 pub fn write_heart<W: Write>(heart: &Heart, w: W, enc: VtkEncoding) -> Result<(), AnatomyError> {
@@ -145,7 +145,7 @@ pub fn write_heart<W: Write>(heart: &Heart, w: W, enc: VtkEncoding) -> Result<()
             m.cell_type.iter().map(|&t| f32::from(t as u8)).collect(),
         ),
         ("zone", m.zone.iter().map(|&z| f32::from(z as u8)).collect()),
-        ("conductivity_scale", m.conductivity_scale.clone()),
+        ("conductivity_multiplier", m.conductivity_multiplier.clone()),
         ("iks_scale", m.iks_scale.clone()),
         ("activation", activation),
     ];

@@ -1,8 +1,9 @@
 //! DTI004 import: the real subject with its electrodes, and refusal of broken inputs.
 
+use cardiotwin_anatomy::TissueStage;
 use cardiotwin_anatomy::dti::{Dti004, Dti004Sources, FILE_NAMES};
 use cardiotwin_anatomy::electrodes::{self, Electrode};
-use cardiotwin_anatomy::infarct::{self, InfarctLocation, InfarctRequest, Stage};
+use cardiotwin_anatomy::infarct::{self, InfarctLocation, InfarctRequest};
 use cardiotwin_anatomy::{AnatomyError, Heart};
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -98,7 +99,7 @@ fn dti004_infarct_geometry_for_the_study_grid() {
     let mut h = heart().clone();
     let zone = infarct::apply(
         &mut h,
-        &InfarctRequest::new(InfarctLocation::Anteroseptal, Stage::Infarct, 0.16),
+        &InfarctRequest::new(InfarctLocation::Anteroseptal, TissueStage::Infarct, 0.16),
     )
     .expect("zone");
     assert!((zone.affected_fraction - 0.16).abs() / 0.16 < 0.01);

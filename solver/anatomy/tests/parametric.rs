@@ -1,6 +1,7 @@
 //! Parametric hearts, cohort, tissue fields and infarct zones.
 
-use cardiotwin_anatomy::infarct::{self, InfarctLocation, InfarctRequest, Stage};
+use cardiotwin_anatomy::TissueStage;
+use cardiotwin_anatomy::infarct::{self, InfarctLocation, InfarctRequest};
 use cardiotwin_anatomy::{
     Cohort, CohortGroup, EndocardialActivation, Heart, ParametricSpec, Region, Sex, TissueRules,
 };
@@ -207,7 +208,13 @@ fn fibres_are_unit_and_orthogonal_to_sheets() {
 fn tissue_rules_follow_the_coordinates() {
     let purkinje = male_15mm();
     // The default activation is a schedule: no fast layer.
-    assert!(purkinje.mesh.conductivity_scale.iter().all(|&s| s == 1.0));
+    assert!(
+        purkinje
+            .mesh
+            .conductivity_multiplier
+            .iter()
+            .all(|&s| s == 1.0)
+    );
     let mut h = purkinje.clone();
     h.set_tissue_rules(&TissueRules {
         activation: EndocardialActivation::FastLayer,
@@ -228,13 +235,18 @@ fn tissue_rules_follow_the_coordinates() {
         assert_eq!(m.cell_type[c], expect);
         let surface = tm >= 0.5 && m.neighbours[c].contains(&cardiotwin_solver::NO_NEIGHBOUR);
         assert_eq!(
-            m.conductivity_scale[c],
+            m.conductivity_multiplier[c],
             if tm >= 0.82 || surface { 4.0 } else { 1.0 }
         );
         let ab = f64::from(h.uvc.ab[c]);
         assert!((f64::from(m.iks_scale[c]) - 2f64.powf(1.0 - 2.0 * ab)).abs() < 1e-5);
     }
-    let fast = m.conductivity_scale.iter().filter(|&&s| s == 4.0).count() as f64 / m.len() as f64;
+    let fast = m
+        .conductivity_multiplier
+        .iter()
+        .filter(|&&s| s == 4.0)
+        .count() as f64
+        / m.len() as f64;
     assert!((0.1..0.45).contains(&fast), "fast layer share {fast}");
 }
 
@@ -314,8 +326,11 @@ fn infarct_fraction_matches_request_in_both_locations() {
         InfarctLocation::Inferolateral,
     ] {
         for frac in [0.05, 0.16, 0.25] {
-            let z = infarct::apply(&mut h, &InfarctRequest::new(loc, Stage::Infarct, frac))
-                .expect("zone");
+            let z = infarct::apply(
+                &mut h,
+                &InfarctRequest::new(loc, TissueStage::Infarct, frac),
+            )
+            .expect("zone");
             assert!(
                 rel(z.affected_fraction, frac) < 0.01,
                 "{loc:?} {frac}: {}",
@@ -324,7 +339,7 @@ fn infarct_fraction_matches_request_in_both_locations() {
             let affected = h.mesh.zone.iter().filter(|&&z| z != Zone::Healthy).count();
             assert_eq!(affected, z.core_cells.len() + z.border_cells.len());
             for &c in z.core_cells.iter().chain(&z.border_cells) {
-                assert_eq!(h.mesh.conductivity_scale[c as usize], 0.5);
+                assert_eq!(h.mesh.conductivity_multiplier[c as usize], 0.5);
             }
             // Transmural: the zone reaches from endocardium to epicardium.
             let tms: Vec<f32> = z.core_cells.iter().map(|&c| h.uvc.tm[c as usize]).collect();
@@ -336,18 +351,22 @@ fn infarct_fraction_matches_request_in_both_locations() {
     // Acute ischemia keeps conductivity, marks the zone.
     let z = infarct::apply(
         &mut h,
-        &InfarctRequest::new(InfarctLocation::Anteroseptal, Stage::AcuteIschemia, 0.16),
+        &InfarctRequest::new(
+            InfarctLocation::Anteroseptal,
+            TissueStage::AcuteIschemia,
+            0.16,
+        ),
     )
     .expect("zone");
     assert!(
         z.border_cells
             .iter()
-            .all(|&c| h.mesh.conductivity_scale[c as usize] >= 1.0)
+            .all(|&c| h.mesh.conductivity_multiplier[c as usize] >= 1.0)
     );
     assert!(
         infarct::apply(
             &mut h,
-            &InfarctRequest::new(InfarctLocation::Anteroseptal, Stage::Infarct, 0.95)
+            &InfarctRequest::new(InfarctLocation::Anteroseptal, TissueStage::Infarct, 0.95)
         )
         .is_err()
     );
@@ -378,10 +397,10 @@ fn the_schedule_runs_slower_through_a_healing_infarct() {
         (h, t)
     };
     let zone_of = |h: &Heart, c: u32| h.mesh.zone[c as usize] != Zone::Healthy;
-    let (ischemic, t_ischemic) = with(Stage::AcuteIschemia, 0.43);
+    let (ischemic, t_ischemic) = with(TissueStage::AcuteIschemia, 0.43);
     assert_eq!(t_ischemic, healthy, "acute ischemia keeps the schedule");
     let (slowed, t_slowed) = with(
-        Stage::Infarct,
+        TissueStage::Infarct,
         InfarctRequest::INFARCT_PURKINJE_SPEED_FRACTION,
     );
     let zone_cells: Vec<u32> = t_slowed
@@ -405,7 +424,7 @@ fn the_schedule_runs_slower_through_a_healing_infarct() {
     assert!(mean > 3.0, "mean delay in the zone {mean} ms");
     assert!(t_slowed.iter().all(|(c, t)| *t >= healthy[c]));
     // Left out: the zone's cells are not scheduled, the rest keep their healthy times.
-    let (left_out, t_left_out) = with(Stage::Infarct, 0.0);
+    let (left_out, t_left_out) = with(TissueStage::Infarct, 0.0);
     assert!(t_left_out.keys().all(|&c| !zone_of(&left_out, c)));
     assert!(t_left_out.iter().all(|(c, t)| *t == healthy[c]));
     assert_eq!(t_left_out.len() + zone_cells.len(), healthy.len());
@@ -414,7 +433,7 @@ fn the_schedule_runs_slower_through_a_healing_infarct() {
     let mut h = own.clone();
     let bad = InfarctRequest {
         purkinje_speed_fraction: 1.5,
-        ..InfarctRequest::new(InfarctLocation::Anteroseptal, Stage::Infarct, 0.16)
+        ..InfarctRequest::new(InfarctLocation::Anteroseptal, TissueStage::Infarct, 0.16)
     };
     let e = infarct::apply(&mut h, &bad).expect_err("1.5").to_string();
     assert!(e.contains("purkinje_speed_fraction"), "{e}");
@@ -426,12 +445,12 @@ fn anteroseptal_zone_is_anterior_and_inferolateral_is_inferior_lateral() {
     let h = male_15mm();
     let a = infarct::locate(
         h,
-        &InfarctRequest::new(InfarctLocation::Anteroseptal, Stage::Infarct, 0.16),
+        &InfarctRequest::new(InfarctLocation::Anteroseptal, TissueStage::Infarct, 0.16),
     )
     .expect("AS");
     let i = infarct::locate(
         h,
-        &InfarctRequest::new(InfarctLocation::Inferolateral, Stage::Infarct, 0.16),
+        &InfarctRequest::new(InfarctLocation::Inferolateral, TissueStage::Infarct, 0.16),
     )
     .expect("IL");
     // Torso frame: anterior is -y.
@@ -566,8 +585,8 @@ fn male_cohort_electrode_infarct_distances_are_near_supplement_table_4() {
         .into_iter()
         .enumerate()
         {
-            let z =
-                infarct::locate(&h, &InfarctRequest::new(loc, Stage::Infarct, 0.16)).expect("zone");
+            let z = infarct::locate(&h, &InfarctRequest::new(loc, TissueStage::Infarct, 0.16))
+                .expect("zone");
             let g = electrodes::infarct_geometry(&e, &z, h.myocardial_volume_ml);
             for (l, lead) in g.leads.iter().enumerate() {
                 sums[k][l] += lead.distance_cardiac_lengths / subjects.len() as f64;

@@ -11,7 +11,7 @@
 //!
 //! with `k` from the [`EcgScale`] (`1/(4 pi sigma_b)` for physical mV), `sigma_c` the cell's
 //! conductivity tensor ([`Conductivity::tensor`], S/m, including the cell's
-//! `conductivity_scale`) and `g_c` the discrete gradient of Vm (mV/mm). Along each axis `a`
+//! `conductivity_multiplier`) and `g_c` the discrete gradient of Vm (mV/mm). Along each axis `a`
 //!
 //! ```text
 //! g_c,a = (V[p(c, a)] - V[m(c, a)]) / (2 h)
@@ -38,7 +38,7 @@
 //!
 //! Which current sources the ECG sees is the [`EcgSource`]. The physical formula weights
 //! `grad(Vm)` by the intracellular tensor sigma_i ([`EcgSource::Tensor`], with each cell's
-//! `conductivity_scale`). The paper's pseudo-ECG (MonoAlg3D's, in the fork the paper cites)
+//! `conductivity_multiplier`). The paper's pseudo-ECG (MonoAlg3D's, in the fork the paper cites)
 //! uses a geometry-only Laplacian with no conductivity in the source term, i.e. an isotropic
 //! source ([`EcgSource::Isotropic`], the default of the ecg node): with the tensor, transmural
 //! and cross-fibre fronts, which dominate the QRS, count 7.6 times less than along-fibre ones
@@ -71,7 +71,7 @@ pub enum EcgSource {
     /// The same scalar at every cell, whatever its fibres or multipliers: the paper's
     /// geometry-only source.
     Isotropic { sigma_s_per_m: f64 },
-    /// The tensor of a [`Conductivity`] with each cell's `conductivity_scale`: the physical
+    /// The tensor of a [`Conductivity`] with each cell's `conductivity_multiplier`: the physical
     /// sigma_i weighting.
     Tensor(Conductivity),
 }
@@ -164,13 +164,13 @@ impl<'m> Tissue<'m> {
             }
         }
         if let Some((cell, &s)) = mesh
-            .conductivity_scale
+            .conductivity_multiplier
             .iter()
             .enumerate()
             .find(|(_, s)| !(s.is_finite() && **s >= 0.0))
         {
             return Err(EcgError::InvalidCellConductivity {
-                what: "conductivity_scale",
+                what: "conductivity_multiplier",
                 cell,
                 value: f64::from(s),
             });
@@ -320,7 +320,7 @@ impl Fingerprint {
                 }
             }
         }
-        for s in &mesh.conductivity_scale {
+        for s in &mesh.conductivity_multiplier {
             s.to_bits().hash(&mut h);
         }
         let sigmas = match source {
@@ -1049,7 +1049,7 @@ mod tests {
         };
         assert!(close(a.weights(), b.weights()));
         for c in 0..mesh.len() {
-            mesh.conductivity_scale[c] = if c % 3 == 0 { 4.0 } else { 0.5 };
+            mesh.conductivity_multiplier[c] = if c % 3 == 0 { 4.0 } else { 0.5 };
         }
         let a2 =
             LeadFieldMatrix::build(&mesh, iso, vec![set], EcgScale::default()).expect("isotropic");
@@ -1097,7 +1097,7 @@ mod tests {
             m.fibre[c] = f;
             m.sheet[c] = s;
             m.normal[c] = n;
-            m.conductivity_scale[c] = 1.0 + (c % 5) as f32 * 0.5;
+            m.conductivity_multiplier[c] = 1.0 + (c % 5) as f32 * 0.5;
         }
         m
     }
@@ -1305,7 +1305,7 @@ mod tests {
 
         // A different anatomy, a bad index or a bad electrode is refused and changes nothing.
         let mut other = mesh.clone();
-        other.conductivity_scale[3] = 4.0;
+        other.conductivity_multiplier[3] = 4.0;
         assert_eq!(
             matrix.recompute_set(&other, cond, 0, sets[0]),
             Err(EcgError::MeshMismatch)
@@ -1463,7 +1463,7 @@ mod tests {
             Err(EcgError::Mesh(MeshError::Spacing(_)))
         ));
         let mut negative = mesh.clone();
-        negative.conductivity_scale[4] = -1.0;
+        negative.conductivity_multiplier[4] = -1.0;
         assert!(matches!(
             LeadFieldMatrix::build(&negative, cond, vec![ok], scale),
             Err(EcgError::InvalidCellConductivity { cell: 4, .. })

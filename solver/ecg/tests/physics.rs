@@ -185,7 +185,10 @@ fn units_lengths_cancel_and_conductivities_scale_as_stated() {
     );
     assert!((half_sigma_b - 2.0 * p1).abs() <= 1e-12 * p1.abs());
     let mut doubled = m1.clone();
-    doubled.conductivity_scale.iter_mut().for_each(|s| *s = 2.0);
+    doubled
+        .conductivity_multiplier
+        .iter_mut()
+        .for_each(|s| *s = 2.0);
     let w = lead_field_row(&doubled, COND, e1, EcgScale::default()).expect("outside");
     let p_doubled: f64 = w.iter().zip(&vm1).map(|(a, b)| a * b).sum();
     assert!((p_doubled - 2.0 * p1).abs() <= 1e-12 * p1.abs());

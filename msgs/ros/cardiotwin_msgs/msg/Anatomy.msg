@@ -16,7 +16,7 @@ float32[] sheet              # 3 per cell, unit
 float32[] normal             # 3 per cell, unit
 uint8[] cell_type            # 0 endo, 1 mid, 2 epi
 uint8[] zone                 # 0 healthy, 1 border zone, 2 infarct core
-float32[] conductivity_scale
+float32[] conductivity_multiplier
 float32[] iks_scale
 float32[] uvc                # 4 per cell (Cobiveco): tm, ab, rt, tv; empty when not computed
 uint32[] stimulus_cells      # early activation sites

@@ -11,17 +11,20 @@
 //! mid-axillary line, over a height centred on V6. Points are a regular grid in arc length
 //! and height, so every point stands for the same area of chest.
 
+pub mod svg;
+
 use std::sync::atomic::AtomicBool;
 
-use cardiotwin_anatomy::message::mesh_from_anatomy;
 use cardiotwin_clinical::{DelineationConfig, delineate_beat, last_beat_start};
 use cardiotwin_ecg::{PointLeadFields, leads::wilson_central_terminal};
 use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets};
+use cardiotwin_pipeline::message::mesh_from_anatomy;
 use serde::{Deserialize, Serialize};
 
-use crate::SweepError;
-use crate::job::{JobResult, JobWatch, ProgressFn, SetResult, run_job, set_result};
-use crate::spec::Job;
+use cardiotwin_pipeline::Job;
+use cardiotwin_pipeline::job::{
+    JobError, JobResult, JobWatch, ProgressFn, SetResult, run_job, set_result,
+};
 
 /// How the map is sampled and read.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -238,8 +241,8 @@ struct Collect {
 }
 
 impl JobWatch for Collect {
-    fn anatomy(&mut self, anatomy: &Anatomy, sets: &ElectrodeSets) {
-        self.anatomy = Some(anatomy.clone());
+    fn anatomy(&mut self, heart: &cardiotwin_anatomy::Heart, sets: &ElectrodeSets) {
+        self.anatomy = Some(cardiotwin_pipeline::heart::anatomy_msg(heart));
         self.sets = Some(sets.clone());
     }
 
@@ -263,8 +266,8 @@ pub fn run_blindspot(
     job: &Job,
     options: &MapOptions,
     progress: &ProgressFn<'_>,
-) -> Result<(BlindspotMap, JobResult), SweepError> {
-    let fail = |message: String| SweepError::Job {
+) -> Result<(BlindspotMap, JobResult), JobError> {
+    let fail = |message: String| JobError::Failed {
         job: job.id.clone(),
         message,
     };
@@ -286,9 +289,11 @@ pub fn run_blindspot(
     let (Some(anatomy), Some(sets)) = (seen.anatomy.take(), seen.sets.take()) else {
         return Err(fail("the job showed no anatomy".into()));
     };
-    let ecg = job.store("ecg")?;
-    let scale = cardiotwin_node_ecg::ecg_scale(&ecg).map_err(|e| fail(e.to_string()))?;
-    let beat_start_ms = job.store("diagnosis")?.f64("beat_start_ms");
+    let ecg: cardiotwin_pipeline::EcgParams = job.params_of()?;
+    let scale = cardiotwin_pipeline::ecg::ecg_scale(&ecg).map_err(|e| fail(e.to_string()))?;
+    let beat_start_ms = job
+        .params_of::<cardiotwin_pipeline::DiagnosisParams>()?
+        .beat_start_ms;
     let map = map_frames(
         &anatomy,
         &sets,
@@ -364,7 +369,7 @@ pub fn map_recorded(run: &RecordedRun, options: &MapOptions) -> Result<Blindspot
         .activation
         .iter()
         .rfind(|m| m.beat == last_beat)
-        .and_then(cardiotwin_node_diagnosis::max_activation_ms);
+        .and_then(cardiotwin_pipeline::diagnose::max_activation_ms);
     let map = map_frames(
         anatomy,
         sets,

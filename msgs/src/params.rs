@@ -3,7 +3,8 @@
 
 use std::collections::BTreeMap;
 
-use cardiotwin_msgs::{Header, ParamAck, ParamChange, ParamDecl, Params};
+use crate::{Header, ParamAck, ParamChange, ParamDecl, Params};
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -81,82 +82,6 @@ pub struct ParamSpec {
 }
 
 impl ParamSpec {
-    pub fn f64(
-        name: &'static str,
-        default: f64,
-        unit: &'static str,
-        range: (Option<f64>, Option<f64>),
-        applies_at: AppliesAt,
-        description: &'static str,
-    ) -> Self {
-        Self {
-            name,
-            kind: ParamKind::F64,
-            default: Value::from(default),
-            unit,
-            min: range.0,
-            max: range.1,
-            applies_at,
-            description,
-        }
-    }
-
-    pub fn i64(
-        name: &'static str,
-        default: i64,
-        unit: &'static str,
-        range: (Option<f64>, Option<f64>),
-        applies_at: AppliesAt,
-        description: &'static str,
-    ) -> Self {
-        Self {
-            name,
-            kind: ParamKind::I64,
-            default: Value::from(default),
-            unit,
-            min: range.0,
-            max: range.1,
-            applies_at,
-            description,
-        }
-    }
-
-    pub fn string(
-        name: &'static str,
-        default: &str,
-        applies_at: AppliesAt,
-        description: &'static str,
-    ) -> Self {
-        Self {
-            name,
-            kind: ParamKind::String,
-            default: Value::from(default),
-            unit: "",
-            min: None,
-            max: None,
-            applies_at,
-            description,
-        }
-    }
-
-    pub fn bool(
-        name: &'static str,
-        default: bool,
-        applies_at: AppliesAt,
-        description: &'static str,
-    ) -> Self {
-        Self {
-            name,
-            kind: ParamKind::Bool,
-            default: Value::from(default),
-            unit: "",
-            min: None,
-            max: None,
-            applies_at,
-            description,
-        }
-    }
-
     fn check(&self, v: &Value) -> Result<Value, String> {
         let in_range = |x: f64| {
             if let Some(min) = self.min
@@ -197,6 +122,156 @@ impl ParamSpec {
                 .ok_or_else(|| format!("expected a string, got {v}")),
         }
     }
+}
+
+/// A node's parameters as one typed struct: declared once with [`node_params!`], which
+/// generates the struct, its defaults and the declarations the bus publishes, so a node reads
+/// `params.spacing_mm` and a misspelt name fails to compile instead of reading NaN.
+pub trait NodeParams: Serialize + DeserializeOwned + Default + Clone + std::fmt::Debug {
+    /// The node kind these parameters belong to (`anatomy`, `solver`, ...).
+    const NODE: &'static str;
+    /// The declarations, in field order.
+    fn specs() -> Vec<ParamSpec>;
+    /// A store of the declarations with the defaults, for a node named `node`.
+    fn store(node: &str) -> ParamStore {
+        ParamStore::new(node, Self::specs())
+    }
+    /// The parameters `given` sets over the defaults (launch file or job values), each
+    /// checked against its declaration: an unknown or invalid name is an error.
+    fn from_values(given: &serde_json::Map<String, Value>) -> Result<Self, ParamError> {
+        Self::store(Self::NODE).with_values(given)?.typed()
+    }
+}
+
+/// A Rust type a parameter can have, and its kind on the bus.
+pub trait ParamType {
+    const KIND: ParamKind;
+    fn to_json(&self) -> Value;
+}
+
+impl ParamType for f64 {
+    const KIND: ParamKind = ParamKind::F64;
+    fn to_json(&self) -> Value {
+        Value::from(*self)
+    }
+}
+
+impl ParamType for i64 {
+    const KIND: ParamKind = ParamKind::I64;
+    fn to_json(&self) -> Value {
+        Value::from(*self)
+    }
+}
+
+impl ParamType for bool {
+    const KIND: ParamKind = ParamKind::Bool;
+    fn to_json(&self) -> Value {
+        Value::from(*self)
+    }
+}
+
+impl ParamType for String {
+    const KIND: ParamKind = ParamKind::String;
+    fn to_json(&self) -> Value {
+        Value::from(self.as_str())
+    }
+}
+
+/// A comma-separated parameter's items, blanks dropped (`"ecg, recorder"`).
+pub fn comma_list(text: &str) -> Vec<String> {
+    text.split(',')
+        .map(str::trim)
+        .filter(|x| !x.is_empty())
+        .map(String::from)
+        .collect()
+}
+
+/// An optional unit of [`node_params!`]: none is "".
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_unit {
+    () => {
+        ""
+    };
+    ($unit:literal) => {
+        $unit
+    };
+}
+
+/// An optional bound of [`node_params!`].
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_bound {
+    () => {
+        None
+    };
+    ($bound:expr) => {
+        Some(($bound) as f64)
+    };
+}
+
+/// Declares a node's parameters once: a struct with public fields, its `Default`, and its
+/// [`NodeParams`] declarations. Each field: its doc comment (the description the bus
+/// publishes), `name: type = default, AppliesAt variant`, then optionally `unit "mm"`,
+/// `min x`, `max x`.
+///
+/// ```
+/// cardiotwin_msgs::node_params! {
+///     /// The example node's parameters.
+///     pub struct ExampleParams for "example" {
+///         /// voxel spacing
+///         spacing_mm: f64 = 2.0, NextStep, unit "mm", min 0.2, max 5.0;
+///         /// female or male
+///         subject: String = "female", NextStep;
+///     }
+/// }
+/// use cardiotwin_msgs::params::NodeParams;
+/// assert_eq!(ExampleParams::default().spacing_mm, 2.0);
+/// assert_eq!(ExampleParams::specs()[1].description, "female or male");
+/// ```
+#[macro_export]
+macro_rules! node_params {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident for $node:literal {
+            $(
+                $(#[doc = $doc:literal])+
+                $field:ident : $ty:ty = $default:expr, $applies:ident
+                    $(, unit $unit:literal)? $(, min $min:expr)? $(, max $max:expr)?;
+            )*
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        pub struct $name {
+            $( $(#[doc = $doc])+ pub $field: $ty, )*
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                Self { $( $field: <$ty>::from($default), )* }
+            }
+        }
+
+        impl $crate::params::NodeParams for $name {
+            const NODE: &'static str = $node;
+            fn specs() -> Vec<$crate::params::ParamSpec> {
+                vec![$(
+                    $crate::params::ParamSpec {
+                        name: stringify!($field),
+                        kind: <$ty as $crate::params::ParamType>::KIND,
+                        default: $crate::params::ParamType::to_json(&<$ty>::from($default)),
+                        unit: $crate::__param_unit!($($unit)?),
+                        min: $crate::__param_bound!($($min)?),
+                        max: $crate::__param_bound!($($max)?),
+                        applies_at: $crate::params::AppliesAt::$applies,
+                        description: concat!($($doc),+).trim(),
+                    },
+                )*]
+            }
+        }
+    };
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -282,33 +357,21 @@ impl ParamStore {
         self.values.get(name)
     }
 
-    pub fn f64(&self, name: &str) -> f64 {
-        self.get(name).and_then(Value::as_f64).unwrap_or(f64::NAN)
-    }
-
-    pub fn i64(&self, name: &str) -> i64 {
-        self.get(name).and_then(Value::as_i64).unwrap_or(0)
-    }
-
-    pub fn bool(&self, name: &str) -> bool {
-        self.get(name).and_then(Value::as_bool).unwrap_or(false)
-    }
-
-    pub fn string(&self, name: &str) -> String {
-        self.get(name)
-            .and_then(Value::as_str)
-            .unwrap_or("")
-            .to_string()
-    }
-
-    /// A comma-separated string parameter as its items, blanks dropped ("ecg, recorder").
-    pub fn list(&self, name: &str) -> Vec<String> {
-        self.string(name)
-            .split(',')
-            .map(str::trim)
-            .filter(|x| !x.is_empty())
-            .map(String::from)
-            .collect()
+    /// Every value as the node's typed parameters: the struct the declarations came from.
+    pub fn typed<P: NodeParams>(&self) -> Result<P, ParamError> {
+        // A node may declare two structs' parameters (the solver takes the ecg ones too).
+        let names: Vec<&str> = P::specs().iter().map(|s| s.name).collect();
+        let map: serde_json::Map<String, Value> = self
+            .values
+            .iter()
+            .filter(|(k, _)| names.contains(k))
+            .map(|(k, v)| ((*k).to_string(), v.clone()))
+            .collect();
+        serde_json::from_value(Value::Object(map)).map_err(|e| ParamError::Invalid {
+            node: self.node.clone(),
+            name: P::NODE.to_string(),
+            reason: format!("not the node's parameters: {e}"),
+        })
     }
 
     /// Handles a ParamChange addressed to this node; `None` when it is for another node.
@@ -389,35 +452,34 @@ impl ParamStore {
 mod tests {
     use super::*;
 
+    crate::node_params! {
+        /// A small solver's parameters.
+        pub struct TestParams for "solver" {
+            /// time step
+            dt_ms: f64 = 0.02, Restart, unit "ms", min 0.001, max 0.1;
+            /// beats to run
+            beats: i64 = 1, NextBeat, min 1;
+        }
+    }
+
     fn store() -> ParamStore {
-        ParamStore::new(
-            "solver",
-            vec![
-                ParamSpec::f64(
-                    "dt_ms",
-                    0.02,
-                    "ms",
-                    (Some(0.001), Some(0.1)),
-                    AppliesAt::Restart,
-                    "time step",
-                ),
-                ParamSpec::i64(
-                    "beats",
-                    1,
-                    "",
-                    (Some(1.0), None),
-                    AppliesAt::NextBeat,
-                    "beats to run",
-                ),
-            ],
-        )
+        TestParams::store("solver")
+    }
+
+    #[test]
+    fn the_struct_reads_back_what_was_set() {
+        let mut s = store();
+        s.set("beats", &Value::from(3)).expect("valid");
+        let p: TestParams = s.typed().expect("typed");
+        assert_eq!((p.dt_ms, p.beats), (0.02, 3));
+        assert_eq!(TestParams::specs()[1].max, None);
     }
 
     #[test]
     fn values_are_validated_by_type_and_range() {
         let mut s = store();
         assert_eq!(s.set("beats", &Value::from(3)), Ok(AppliesAt::NextBeat));
-        assert_eq!(s.i64("beats"), 3);
+        assert_eq!(s.get("beats"), Some(&Value::from(3)));
         assert!(matches!(
             s.set("dt_ms", &Value::from(1.0)),
             Err(ParamError::Invalid { .. })

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use cardiotwin_runtime::NodeError;
+use crate::PipelineError;
 use cardiotwin_solver::single_cell::PrepaceCache;
 
 /// The file name inside the cache folder; the version changes with the cache's layout.
@@ -11,7 +11,7 @@ pub const FILE_NAME: &str = "prepace-v1.json";
 
 /// The cache file: `given` when not empty, else `prepace-v1.json` in `$CARDIOTWIN_CACHE_DIR`,
 /// `$XDG_CACHE_HOME/cardiotwin` or `~/.cache/cardiotwin`.
-pub fn cache_path(given: &str) -> Result<PathBuf, NodeError> {
+pub fn cache_path(given: &str) -> Result<PathBuf, PipelineError> {
     if !given.is_empty() {
         return Ok(PathBuf::from(given));
     }
@@ -20,7 +20,7 @@ pub fn cache_path(given: &str) -> Result<PathBuf, NodeError> {
         .map(PathBuf::from)
         .or_else(|| var("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("cardiotwin")))
         .or_else(|| var("HOME").map(|h| PathBuf::from(h).join(".cache/cardiotwin")))
-        .ok_or_else(|| NodeError::Input {
+        .ok_or_else(|| PipelineError::Input {
             what: "parameter prepace_cache".into(),
             reason:
                 "empty, and none of CARDIOTWIN_CACHE_DIR, XDG_CACHE_HOME, HOME is set: name a file"
@@ -50,8 +50,8 @@ pub fn load(path: &Path) -> PrepaceCache {
 
 /// Writes the cache, keeping entries another process added meanwhile; written to a temporary
 /// file and renamed, so a reader never sees half a file.
-pub fn save(path: &Path, cache: &PrepaceCache) -> Result<(), NodeError> {
-    let io = |e: std::io::Error| NodeError::Input {
+pub fn save(path: &Path, cache: &PrepaceCache) -> Result<(), PipelineError> {
+    let io = |e: std::io::Error| PipelineError::Input {
         what: format!("pre-pacing cache {}", path.display()),
         reason: e.to_string(),
     };
@@ -65,7 +65,7 @@ pub fn save(path: &Path, cache: &PrepaceCache) -> Result<(), NodeError> {
             .retain(|o| !(o.spec == e.spec && o.condition == e.condition && o.bcl_ms == e.bcl_ms));
         merged.entries.push(e.clone());
     }
-    let json = serde_json::to_vec(&merged).map_err(|e| NodeError::Compute(e.to_string()))?;
+    let json = serde_json::to_vec(&merged).map_err(|e| PipelineError::Compute(e.to_string()))?;
     let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
     std::fs::write(&tmp, json).map_err(io)?;
     std::fs::rename(&tmp, path).map_err(io)

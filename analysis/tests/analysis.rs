@@ -3,11 +3,11 @@
 
 use std::collections::BTreeMap;
 
+use cardiotwin_analysis::analysis::{Biomarker, Calibration, analyse, placement};
+use cardiotwin_analysis::{RunSettings, SECTIONS, comparison, write_report};
 use cardiotwin_clinical::Guideline;
-use cardiotwin_node_control::Scenario;
-use cardiotwin_node_control::job::{EcgTrace, JobResult, LeadResult, SetResult};
-use cardiotwin_study::analysis::{Biomarker, Calibration, analyse, placement};
-use cardiotwin_study::{RunSettings, SECTIONS, comparison, write_report};
+use cardiotwin_pipeline::Scenario;
+use cardiotwin_pipeline::job::{EcgTrace, JobResult, LeadResult, SetResult};
 
 const LEADS: [&str; 12] = [
     "I", "II", "III", "aVR", "aVL", "aVF", "V1", "V2", "V3", "V4", "V5", "V6",
@@ -299,7 +299,7 @@ fn transform_effects_diagnoses_and_geometry_follow_the_construction() {
         "{}",
         scaled.amplitude.factor
     );
-    let st_of = |x: &cardiotwin_study::Analysis| {
+    let st_of = |x: &cardiotwin_analysis::Analysis| {
         x.biomarkers
             .iter()
             .find(|r| {

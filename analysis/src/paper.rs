@@ -1,7 +1,7 @@
 //! The paper's headline numbers (docs/science.md section 7; the paper's Results and Supplementary
 //! Tables 3-5) set beside what this run obtained.
 
-use cardiotwin_node_control::Scenario;
+use cardiotwin_pipeline::Scenario;
 use serde::Serialize;
 
 use crate::analysis::{Analysis, Biomarker, Fraction, is_infarct, is_ischemia};

@@ -4,8 +4,8 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use cardiotwin_clinical::{Guideline, Lead, Sex, contiguity_st, st_elevation_threshold_mv};
-use cardiotwin_node_control::Scenario;
-use cardiotwin_node_control::job::{JobResult, LeadResult, SetResult};
+use cardiotwin_pipeline::Scenario;
+use cardiotwin_pipeline::job::{JobResult, LeadResult, SetResult};
 use serde::Serialize;
 
 use crate::StudyError;

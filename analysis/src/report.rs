@@ -4,8 +4,8 @@
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
-use cardiotwin_node_control::Scenario;
-use cardiotwin_node_control::job::JobResult;
+use cardiotwin_pipeline::Scenario;
+use cardiotwin_pipeline::job::JobResult;
 
 use crate::StudyError;
 use crate::analysis::{Analysis, Biomarker, FACTORS, Fraction, LEADS};

@@ -89,7 +89,7 @@ pub fn mesh_from_anatomy(a: &Anatomy) -> Result<VoxelMesh, AnatomyMsgError> {
             }),
         })
         .collect::<Result<_, _>>()?;
-    mesh.conductivity_scale = a.conductivity_scale.clone();
+    mesh.conductivity_multiplier = a.conductivity_multiplier.clone();
     mesh.iks_scale = a.iks_scale.clone();
     mesh.validate()?;
     Ok(mesh)
@@ -108,7 +108,7 @@ pub fn anatomy_from_mesh(mesh: &VoxelMesh) -> Anatomy {
         normal: flat(&mesh.normal),
         cell_type: mesh.cell_type.iter().map(|&t| t as u8).collect(),
         zone: mesh.zone.iter().map(|&z| z as u8).collect(),
-        conductivity_scale: mesh.conductivity_scale.clone(),
+        conductivity_multiplier: mesh.conductivity_multiplier.clone(),
         iks_scale: mesh.iks_scale.clone(),
         ..Anatomy::default()
     }

@@ -1,19 +1,174 @@
-//! One job, start to finish in one process: the same library calls the anatomy, electrodes,
-//! solver, ecg and diagnosis nodes make, without shipping Vm fields anywhere.
+//! One job, start to finish in one process: the steps the anatomy, electrodes, solver, ecg
+//! and diagnosis nodes run, called in turn on one heart, without shipping Vm fields anywhere.
 
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use cardiotwin_anatomy::Heart;
 use cardiotwin_clinical::Sex;
-use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, Header};
-use cardiotwin_node_diagnosis::RunTraces;
-use cardiotwin_node_ecg::EcgStream;
-use cardiotwin_node_solver::{InlineEcg, SolverRun};
+use cardiotwin_msgs::params::{NodeParams, ParamStore};
+use cardiotwin_msgs::{ActivationMap, Diagnosis, EcgBlock, ElectrodeSets, Header};
 use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
 
-use crate::SweepError;
+use crate::diagnose::RunTraces;
+use crate::ecg::EcgStream;
 use crate::geometry::HeartGeometry;
-use crate::spec::{Job, Scenario};
+use crate::params::{
+    DiagnosisParams, EcgParams, HeartParams, JOB_NODES, PlacementParams, SolverParams, node_specs,
+};
+use crate::placement::HeartPose;
+use crate::solve::{CAPTURE_WINDOW_MS, InlineEcg, SolverRun, StimulusSchedule};
+
+/// Why a job did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    #[error("job {job}: {message}")]
+    Failed { job: String, message: String },
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// The study's electrophysiology scenarios (docs/science.md section 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scenario {
+    Healthy,
+    IschemiaAnteroseptal,
+    IschemiaInferolateral,
+    InfarctAnteroseptal,
+    InfarctInferolateral,
+}
+
+impl Scenario {
+    pub const ALL: [Scenario; 5] = [
+        Self::Healthy,
+        Self::IschemiaAnteroseptal,
+        Self::IschemiaInferolateral,
+        Self::InfarctAnteroseptal,
+        Self::InfarctInferolateral,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Healthy => "healthy",
+            Self::IschemiaAnteroseptal => "ischemia-anteroseptal",
+            Self::IschemiaInferolateral => "ischemia-inferolateral",
+            Self::InfarctAnteroseptal => "infarct-anteroseptal",
+            Self::InfarctInferolateral => "infarct-inferolateral",
+        }
+    }
+
+    /// The anatomy node's `zone`.
+    pub fn zone(self) -> &'static str {
+        match self {
+            Self::Healthy => "none",
+            Self::IschemiaAnteroseptal | Self::InfarctAnteroseptal => "anteroseptal",
+            Self::IschemiaInferolateral | Self::InfarctInferolateral => "inferolateral",
+        }
+    }
+
+    /// The solver's (and, outside healthy, the anatomy's) `stage`.
+    pub fn stage(self) -> &'static str {
+        match self {
+            Self::Healthy => "healthy",
+            Self::IschemiaAnteroseptal | Self::IschemiaInferolateral => "ischemia",
+            Self::InfarctAnteroseptal | Self::InfarctInferolateral => "infarct",
+        }
+    }
+}
+
+/// One simulation: a subject in a scenario with its parameters; self-contained, so a worker on
+/// another host needs nothing else.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Job {
+    /// Position in the sweep (the Slurm array index).
+    pub index: usize,
+    /// Stable id from the subject, scenario and varied values: the result's file name, so a
+    /// resumed sweep recognises finished work even when the grid was extended.
+    pub id: String,
+    pub subject: String,
+    pub scenario: Scenario,
+    /// `node.param` = value of the varied parameters.
+    pub varied: BTreeMap<String, Value>,
+    /// Every node's parameters, complete.
+    pub params: BTreeMap<String, Map<String, Value>>,
+}
+
+/// Parameters that name a file on the machine that runs the job: a job that came over the
+/// network may not choose them (the worker's own defaults apply).
+const WORKER_PATHS: [(&str, &str); 1] = [("solver", "prepace_cache")];
+
+impl Job {
+    /// Checks a job that arrived over the bus as the sweep file's jobs are checked when the
+    /// file is read, plus what a file on this machine may do and a stranger may not: its id
+    /// is short and file-name safe, every stage is known and every stage's parameters
+    /// validate, and it names no path on this machine (`solver.prepace_cache`).
+    pub fn check_remote(&self) -> Result<(), JobError> {
+        let fail = |message: String| JobError::Failed {
+            job: self.id.chars().take(80).collect(),
+            message,
+        };
+        let safe = |c: char| c.is_ascii_alphanumeric() || "._=+-".contains(c);
+        if self.id.is_empty() || self.id.len() > 200 || !self.id.chars().all(safe) {
+            return Err(fail(format!(
+                "job id {:?}: expected 1 to 200 letters, digits or ._=+-",
+                self.id.chars().take(80).collect::<String>()
+            )));
+        }
+        for (stage, values) in &self.params {
+            if !JOB_NODES.contains(&stage.as_str()) {
+                return Err(fail(format!(
+                    "unknown node [{stage}] (expected {})",
+                    JOB_NODES.join(", ")
+                )));
+            }
+            for (s, name) in WORKER_PATHS {
+                let named = values
+                    .get(name)
+                    .is_some_and(|v| v.as_str().is_none_or(|p| !p.is_empty()));
+                if s == stage && named {
+                    return Err(fail(format!(
+                        "[{stage}] {name}: a job from the network may not name a file on the worker"
+                    )));
+                }
+            }
+            self.store(stage)?;
+        }
+        Ok(())
+    }
+
+    /// Checks every node's parameters of this job.
+    pub fn check(&self) -> Result<(), JobError> {
+        JOB_NODES
+            .iter()
+            .try_for_each(|kind| self.store(kind).map(drop))
+    }
+
+    /// This job's parameters of one node kind, checked.
+    fn store(&self, kind: &str) -> Result<ParamStore, JobError> {
+        let empty = Map::new();
+        let specs = node_specs(kind).ok_or_else(|| JobError::Failed {
+            job: self.id.clone(),
+            message: format!("unknown node [{kind}]"),
+        })?;
+        ParamStore::new(kind, specs)
+            .with_values(self.params.get(kind).unwrap_or(&empty))
+            .map_err(|e| JobError::Failed {
+                job: self.id.clone(),
+                message: format!("[{kind}]: {e}"),
+            })
+    }
+
+    /// This job's parameters of one node kind, typed and checked.
+    pub fn params_of<P: NodeParams>(&self) -> Result<P, JobError> {
+        self.store(P::NODE)?.typed().map_err(|e| JobError::Failed {
+            job: self.id.clone(),
+            message: format!("[{}]: {e}", P::NODE),
+        })
+    }
+}
 
 /// One lead's biomarkers; `None` where the delineator found no such point.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -70,7 +225,7 @@ pub struct JobResult {
     pub sex: String,
     pub age_years: f64,
     pub scenario: Scenario,
-    pub varied: std::collections::BTreeMap<String, serde_json::Value>,
+    pub varied: BTreeMap<String, Value>,
     pub cells: usize,
     /// The solver backend that ran it ("cpu" or "gpu").
     #[serde(default)]
@@ -153,7 +308,7 @@ fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
-pub(crate) fn set_result(d: &Diagnosis, name: &str) -> SetResult {
+pub fn set_result(d: &Diagnosis, name: &str) -> SetResult {
     SetResult {
         set_id: d.electrode_set_id,
         set_name: name.to_string(),
@@ -195,7 +350,7 @@ pub type ProgressFn<'a> = dyn Fn(f64, &str) + Sync + 'a;
 
 /// Sees a job's heart while it runs: a worker streams it to a live view. `()` watches nothing.
 pub trait JobWatch {
-    fn anatomy(&mut self, _anatomy: &Anatomy, _sets: &ElectrodeSets) {}
+    fn anatomy(&mut self, _heart: &Heart, _sets: &ElectrodeSets) {}
     /// Whether it takes this frame's V: on a GPU backend V stays on the device otherwise.
     /// No default, so that a watch that needs every frame cannot lose them by omission.
     fn wants_frame(&mut self, t_ms: f64, final_frame: bool) -> bool;
@@ -211,8 +366,8 @@ impl JobWatch for () {
 }
 
 /// Turns a node's or the solver's error into this job's failure.
-fn failed<E: std::fmt::Display>(job: &Job) -> impl Fn(E) -> SweepError + '_ {
-    move |e| SweepError::Job {
+fn failed<E: std::fmt::Display>(job: &Job) -> impl Fn(E) -> JobError + '_ {
+    move |e| JobError::Failed {
         job: job.id.clone(),
         message: e.to_string(),
     }
@@ -221,12 +376,8 @@ fn failed<E: std::fmt::Display>(job: &Job) -> impl Fn(E) -> SweepError + '_ {
 /// Fails the job when the heart did not activate as built: a root site that did not capture
 /// (named), or zone cells that never activated (an ischemic zone that blocks shows its injury
 /// current in the wrong place, or not at all).
-fn check_activation(
-    job: &Job,
-    heart: &cardiotwin_anatomy::Heart,
-    run: &mut SolverRun,
-) -> Result<(), SweepError> {
-    let fail = |message: String| SweepError::Job {
+fn check_activation(job: &Job, heart: &Heart, run: &mut SolverRun) -> Result<(), JobError> {
+    let fail = |message: String| JobError::Failed {
         job: job.id.clone(),
         message,
     };
@@ -243,7 +394,7 @@ fn check_activation(
                 "activation site {} did not capture: {missed} of its {} cells had not activated {} ms after the stimulus (a stronger stimulus, a larger site radius or a finer spacing makes it capture)",
                 site.spec.name,
                 site.cells.len(),
-                cardiotwin_node_solver::CAPTURE_WINDOW_MS
+                CAPTURE_WINDOW_MS
             )));
         }
     }
@@ -284,7 +435,7 @@ fn simulate(
     cancel: &AtomicBool,
     progress: &ProgressFn<'_>,
     watch: &mut dyn JobWatch,
-) -> Result<Simulated, SweepError> {
+) -> Result<Simulated, JobError> {
     let frames = run.frames();
     let mut vm = vec![0.0_f32; run.sim.len()];
     let mut traces = RunTraces::default();
@@ -293,7 +444,7 @@ fn simulate(
     let started = Instant::now();
     for k in 0..=frames {
         if cancel.load(Ordering::Relaxed) {
-            return Err(SweepError::Cancelled);
+            return Err(JobError::Cancelled);
         }
         let t = k as f64 * run.interval_ms;
         run.sim.advance_to(t).map_err(failed(job))?;
@@ -344,7 +495,7 @@ fn simulate(
 }
 
 /// The last beat's activation and repolarisation times.
-fn activation_map(job: &Job, run: &mut SolverRun) -> Result<ActivationMap, SweepError> {
+fn activation_map(job: &Job, run: &mut SolverRun) -> Result<ActivationMap, JobError> {
     Ok(ActivationMap {
         header: Header {
             sim_time_ms: run.total_ms,
@@ -360,25 +511,25 @@ fn activation_map(job: &Job, run: &mut SolverRun) -> Result<ActivationMap, Sweep
     })
 }
 
-/// The patient the cut-points are for: `[diagnosis] sex` and `age_years`, else the anatomy's.
+/// The patient the cut-points are for: `[diagnosis] sex` and `age_years`, else the heart's.
 fn patient(
     job: &Job,
-    diagnosis: &cardiotwin_runtime::ParamStore,
-    anatomy: &Anatomy,
-) -> Result<(String, Sex, f64), SweepError> {
-    let sex_text = match diagnosis.string("sex") {
-        s if s.is_empty() => anatomy.sex.clone(),
-        s => s,
+    diagnosis: &DiagnosisParams,
+    heart: &Heart,
+) -> Result<(String, Sex, f64), JobError> {
+    let sex_text = match diagnosis.sex.as_str() {
+        "" => heart.sex.map(|s| s.code().to_string()).unwrap_or_default(),
+        s => s.to_string(),
     };
-    let sex: Sex = sex_text.parse().map_err(|_| SweepError::Job {
+    let sex: Sex = sex_text.parse().map_err(|_| JobError::Failed {
         job: job.id.clone(),
         message: format!(
             "sex {sex_text:?}: expected F or M (set [diagnosis] sex when the anatomy has none)"
         ),
     })?;
-    let age = match diagnosis.f64("age_years") {
+    let age = match diagnosis.age_years {
         a if a >= 0.0 => a,
-        _ => anatomy.age_years,
+        _ => heart.age_years.unwrap_or(f64::NAN),
     };
     Ok((sex_text, sex, age))
 }
@@ -446,32 +597,33 @@ fn baseline_trace(
         })
 }
 
-/// Runs a job; `cancel` stops it between frames (then the error is [`SweepError::Cancelled`]).
+/// Runs a job; `cancel` stops it between frames (then the error is [`JobError::Cancelled`]).
 pub fn run_job(
     job: &Job,
     worker: &str,
     cancel: &AtomicBool,
     progress: &ProgressFn<'_>,
     watch: &mut dyn JobWatch,
-) -> Result<(JobResult, JobMessages), SweepError> {
+) -> Result<(JobResult, JobMessages), JobError> {
     let started = Instant::now();
     progress(0.0, "building the anatomy");
-    let heart =
-        cardiotwin_node_anatomy::build_heart(&job.store("anatomy")?).map_err(failed(job))?;
-    let anatomy = cardiotwin_node_anatomy::anatomy_msg(&heart);
-    let electrodes = job.store("electrodes")?;
-    let sets = cardiotwin_node_electrodes::electrode_sets(
-        &anatomy,
-        &electrodes.string("grid"),
-        &electrodes.string("transforms"),
+    let heart = crate::heart::build_heart(&job.params_of::<HeartParams>()?).map_err(failed(job))?;
+    let sets = crate::placement::electrode_sets(
+        &HeartPose::of_heart(&heart),
+        &job.params_of::<PlacementParams>()?,
     )
     .map_err(failed(job))?;
-    watch.anatomy(&anatomy, &sets);
+    watch.anatomy(&heart, &sets);
     progress(0.0, "pre-pacing the cells");
-    let mut run = SolverRun::new(&anatomy, &job.store("solver")?).map_err(failed(job))?;
+    let mut run = SolverRun::new(
+        heart.mesh.clone(),
+        &StimulusSchedule::of_heart(&heart),
+        &job.params_of::<SolverParams>()?,
+    )
+    .map_err(failed(job))?;
     progress(0.0, "building the lead fields");
     // The solver's own mesh: the lead fields are over the same cells.
-    let ecg_params = job.store("ecg")?;
+    let ecg_params: EcgParams = job.params_of()?;
     let mut stream = EcgStream::new(&run.mesh, &sets, &ecg_params).map_err(failed(job))?;
     let mut ecg_source = InlineEcg::new(run.sim.as_mut(), &stream).map_err(failed(job))?;
     let cells = run.sim.len();
@@ -493,19 +645,19 @@ pub fn run_job(
     check_activation(job, &heart, &mut run)?;
     let activation = activation_map(job, &mut run)?;
     watch.activation(&activation);
-    let max_activation = cardiotwin_node_diagnosis::max_activation_ms(&activation);
-    let diagnosis = job.store("diagnosis")?;
-    let (sex_text, sex, age) = patient(job, &diagnosis, &anatomy)?;
+    let max_activation = crate::diagnose::max_activation_ms(&activation);
+    let diagnosis: DiagnosisParams = job.params_of()?;
+    let (sex_text, sex, age) = patient(job, &diagnosis, &heart)?;
     progress(1.0, "delineating");
     messages.diagnoses = traces
-        .diagnose(sex, age, diagnosis.f64("beat_start_ms"), max_activation)
+        .diagnose(sex, age, diagnosis.beat_start_ms, max_activation)
         .map_err(failed(job))?;
-    let geometry = HeartGeometry::of(&run.mesh, anatomy.myocardial_volume_ml);
+    let geometry = HeartGeometry::of(&run.mesh, heart.myocardial_volume_ml);
     let result = JobResult {
         job_id: job.id.clone(),
         index: job.index,
         subject: job.subject.clone(),
-        subject_id: anatomy.subject_id.clone(),
+        subject_id: heart.subject_id.clone(),
         sex: sex_text,
         age_years: age,
         scenario: job.scenario,
@@ -514,8 +666,8 @@ pub fn run_job(
         backend: run.sim.backend().name().to_string(),
         ecg_on_device: ecg_source.on_device(),
         activation_method: heart.tissue_rules.activation.name().to_string(),
-        ecg_scale: ecg_params.string("scale"),
-        ecg_source: ecg_params.string("source"),
+        ecg_scale: ecg_params.scale.clone(),
+        ecg_source: ecg_params.source.clone(),
         stepping: match run.sim.step_counts() {
             Some(_) => "multirate",
             None => "fixed",
@@ -526,20 +678,16 @@ pub fn run_job(
             .sim
             .step_counts()
             .map(|c| c.work_fraction(run.sim.steps())),
-        myocardial_volume_ml: anatomy.myocardial_volume_ml,
+        myocardial_volume_ml: heart.myocardial_volume_ml,
         simulated_ms: run.total_ms,
         max_activation_ms: max_activation,
         worker: worker.to_string(),
-        host: cardiotwin_runtime::hostname(),
+        // The worker knows its host.
+        host: String::new(),
         wall_s: started.elapsed().as_secs_f64(),
         cell_steps_per_s: work / sim_wall.max(1e-9),
         sets: set_results(&messages.diagnoses, &sets, geometry.as_ref()),
-        baseline_ecg: baseline_trace(
-            &sets,
-            &traces,
-            diagnosis.f64("beat_start_ms"),
-            sample_rate_hz,
-        ),
+        baseline_ecg: baseline_trace(&sets, &traces, diagnosis.beat_start_ms, sample_rate_hz),
         geometry,
         excluded_sets: stream
             .excluded()

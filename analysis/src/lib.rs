@@ -1,3 +1,5 @@
+//! The analysis of results and traces, over the job's result types and no node.
+//!
 //! The study's analysis and its report (Smith et al., Methods, Statistical analysis; SM1.7,
 //! SM1.8): biomarkers by lead, sex and scenario; QRS prolongation; how often heart position
 //! alone changes the ST-elevation diagnosis; linear models of each biomarker on myocardial
@@ -5,8 +7,12 @@
 //! each factor's share of the sex difference; the effect of each translation and rotation;
 //! and, beyond the paper, anatomy-aware ST cut-points. Pure functions over sweep results; the
 //! report is one self-contained HTML file and CSV tables.
+//!
+//! The blind-spot maps ([`blindspot`]): where on the chest a precordial electrode sees a
+//! zone's ST elevation, from one job's Vm field or a recorded session, drawn as SVG.
 
 pub mod analysis;
+pub mod blindspot;
 pub mod config;
 pub mod paper;
 pub mod report;
