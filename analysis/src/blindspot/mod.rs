@@ -18,13 +18,12 @@ use std::sync::atomic::AtomicBool;
 use cardiotwin_clinical::{DelineationConfig, delineate_beat, last_beat_start};
 use cardiotwin_ecg::{PointLeadFields, leads::wilson_central_terminal};
 use cardiotwin_msgs::{ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets};
-use cardiotwin_pipeline::message::mesh_from_anatomy;
-use serde::{Deserialize, Serialize};
-
 use cardiotwin_pipeline::Job;
 use cardiotwin_pipeline::job::{
     JobError, JobResult, JobWatch, ProgressFn, SetResult, run_job, set_result,
 };
+use cardiotwin_pipeline::message::mesh_from_anatomy;
+use serde::{Deserialize, Serialize};
 
 /// How the map is sampled and read.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -5,14 +5,12 @@
 use std::sync::atomic::AtomicBool;
 
 use cardiotwin_msgs::ActivationMap;
+use cardiotwin_pipeline::Job;
 use cardiotwin_pipeline::diagnose::RunTraces;
+use cardiotwin_pipeline::job::{JobError, JobResult, JobWatch, ProgressFn, SetResult};
 use serde::{Deserialize, Serialize};
 
-use crate::SweepError;
-use crate::run_job;
-use cardiotwin_pipeline::Job;
-use cardiotwin_pipeline::job::JobError;
-use cardiotwin_pipeline::job::{JobResult, JobWatch, ProgressFn, SetResult};
+use crate::{SweepError, run_job};
 
 /// A finished job with the per-cell maps and traces a comparison needs.
 #[derive(Debug, Clone)]

@@ -19,18 +19,17 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use cardiotwin_msgs::params::NodeParams;
 use cardiotwin_msgs::{
     ActivationMap, Anatomy, Diagnosis, EcgBlock, ElectrodeSets, NodeStatus, SweepCommand, VmFrame,
 };
+use cardiotwin_pipeline::heart::{Heart, anatomy_msg};
+use cardiotwin_pipeline::job::{JobError, JobMessages, JobWatch, ProgressFn};
 use cardiotwin_runtime::{
     BusError, NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, Publisher,
 };
 use serde::{Deserialize, Serialize};
 
-use cardiotwin_anatomy::Heart;
-use cardiotwin_msgs::params::NodeParams;
-use cardiotwin_pipeline::heart::anatomy_msg;
-use cardiotwin_pipeline::job::{JobError, JobMessages, JobWatch, ProgressFn};
 pub use cardiotwin_pipeline::{Job, JobResult, Scenario};
 pub use spec::SweepSpec;
 pub use store::{ResultStore, TableSummary};

@@ -6,11 +6,10 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use cardiotwin_pipeline::job::{JobError, JobResult};
 use serde::Serialize;
 
 use crate::SweepError;
-use cardiotwin_pipeline::job::JobError;
-use cardiotwin_pipeline::job::JobResult;
 
 /// `<output>/jobs/<job id>.json`, plus `results.csv` and `results.jsonl`.
 #[derive(Debug, Clone)]

@@ -3,9 +3,10 @@
 
 use std::path::Path;
 
+pub use cardiotwin_anatomy::Heart;
 use cardiotwin_anatomy::{
-    EndocardialActivation, Heart, InfarctLocation, InfarctRequest, ParametricSpec, Sex,
-    TissueRules, TissueStage, dti::Dti004,
+    EndocardialActivation, InfarctLocation, InfarctRequest, ParametricSpec, Sex, TissueRules,
+    TissueStage, dti::Dti004,
 };
 use cardiotwin_msgs::Anatomy;
 

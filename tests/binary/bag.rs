@@ -116,7 +116,7 @@ role = "service"
 bag = "{mcap}"
 vm_stride = 1
 foxglove_views = true
-launch_text = "recorded by nodes/cardiotwin/tests/bag.rs"
+launch_text = "recorded by tests/binary/bag.rs"
 
 [[node]]
 name = "rosrec"
@@ -285,7 +285,7 @@ fn python_mcap_decodes_every_ros2_message_of_a_recorded_session() {
         "{v}"
     );
     assert_eq!(
-        session["launch_text"], "recorded by nodes/cardiotwin/tests/bag.rs",
+        session["launch_text"], "recorded by tests/binary/bag.rs",
         "{v}"
     );
     assert!(v["metadata"]["parameters"]["ecg"].is_string(), "{v}");
