@@ -14,6 +14,7 @@ compile_error!(
 pub mod cdr;
 mod codec;
 pub mod foxglove;
+pub mod json;
 pub mod params;
 pub mod topics;
 pub mod type_hash;

@@ -308,8 +308,12 @@ fn check_session(s: &Session, bus: &[&str]) {
         text.contains("--- status #1") && text.contains("--- status #2"),
         "{text}"
     );
+    // Which node's status comes first, and in which state, is the session's timing: any
+    // state, rendered as a field line.
     assert!(
-        text.contains("NodeStatus@1") && text.contains("state: \"running\""),
+        text.contains("NodeStatus@1")
+            && text.contains("  state: \"")
+            && text.contains("  node: \""),
         "{text}"
     );
 

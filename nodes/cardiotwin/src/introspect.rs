@@ -13,11 +13,7 @@ use std::io::Write;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use cardiotwin_msgs::vm_frame::VmFrameView;
-use cardiotwin_msgs::{
-    ActivationMap, Anatomy, Cdr, Diagnosis, EcgBlock, ElectrodeSets, Header, Message, NodeStatus,
-    ParamAck, ParamChange, Params, SweepCommand, VmFrame, peek_schema,
-};
+use cardiotwin_msgs::{Cdr, Header, Message, NodeStatus};
 use cardiotwin_runtime::introspect::{
     Feed, IoxNode, IoxService, Origin, PortCounter, iox_nodes, iox_services, is_tool_node,
     open_feed,
@@ -30,10 +26,6 @@ use serde_json::{Value, json};
 /// anatomy node listens.
 const DEFAULT_ZENOH_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
-/// Arrays longer than this are summarised (`{"len", "min", "max", "first"}`) unless `--full`.
-const SUMMARY_THRESHOLD: usize = 16;
-/// How many leading elements a summary keeps.
-const SUMMARY_FIRST: usize = 8;
 /// Nodes publish NodeStatus at least every 2 s while running; a node seen some other way
 /// (iceoryx2 liveliness, its latched parameters) is waited for this much longer.
 const STATUS_GRACE: Duration = Duration::from_millis(2500);
@@ -239,111 +231,6 @@ fn header_of(bytes: &[u8]) -> Result<Header, cardiotwin_msgs::DecodeError> {
 fn age_s(wall_time_ns: i64) -> f64 {
     let now = cardiotwin_runtime::bus::wall_time_ns();
     (now.saturating_sub(wall_time_ns) as f64 / 1e9).max(0.0)
-}
-
-/// Decodes any cardiotwin payload into JSON, arrays summarised unless `full`.
-fn decode_json(bytes: &[u8], full: bool) -> Result<Value, String> {
-    fn via<M: Message>(bytes: &[u8], full: bool) -> Result<Value, String> {
-        let m = M::decode(bytes).map_err(|e| e.to_string())?;
-        let v = serde_json::to_value(&m).map_err(|e| e.to_string())?;
-        Ok(if full { v } else { summarise(v) })
-    }
-    let schema = peek_schema(bytes).map_err(|e| format!("not a cardiotwin payload: {e}"))?;
-    macro_rules! dispatch {
-        ($($t:ty),*) => {
-            $( if schema == <$t>::schema_id() { return via::<$t>(bytes, full); } )*
-        };
-    }
-    if schema == VmFrame::schema_id() {
-        return vm_frame_json(bytes, full);
-    }
-    dispatch!(
-        Anatomy,
-        ElectrodeSets,
-        ActivationMap,
-        EcgBlock,
-        Diagnosis,
-        Params,
-        ParamChange,
-        ParamAck,
-        SweepCommand,
-        NodeStatus
-    );
-    Err(format!(
-        "schema {schema:?} is not one this cardiotwin knows (a newer version?)"
-    ))
-}
-
-/// A VmFrame through its zero-copy view: the Vm array is read where it lies (in shared
-/// memory on iceoryx2) and only its summary is built, unless `full`.
-fn vm_frame_json(bytes: &[u8], full: bool) -> Result<Value, String> {
-    let view = VmFrameView::parse(bytes).map_err(|e| e.to_string())?;
-    let vm = view.vm_mv();
-    let vm_json = if full || vm.len() <= SUMMARY_THRESHOLD {
-        Value::from(vm.iter().map(|&x| f64::from(x)).collect::<Vec<_>>())
-    } else {
-        let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
-        for &x in vm.iter() {
-            let x = f64::from(x);
-            if x.is_finite() {
-                min = min.min(x);
-                max = max.max(x);
-            }
-        }
-        let first: Vec<f64> = vm
-            .iter()
-            .take(SUMMARY_FIRST)
-            .map(|&x| f64::from(x))
-            .collect();
-        let mut s = serde_json::Map::new();
-        s.insert("len".into(), json!(vm.len()));
-        if min.is_finite() {
-            s.insert("min".into(), json!(min));
-            s.insert("max".into(), json!(max));
-        }
-        s.insert("first".into(), json!(first));
-        Value::Object(s)
-    };
-    Ok(json!({
-        "header": serde_json::to_value(&view.header).map_err(|e| e.to_string())?,
-        "beat": view.beat,
-        "final_frame": view.final_frame,
-        "vm_mv": vm_json,
-    }))
-}
-
-/// Replaces every array of more than [`SUMMARY_THRESHOLD`] elements by its length, range
-/// (numbers only) and first elements.
-fn summarise(v: Value) -> Value {
-    match v {
-        Value::Array(a) if a.len() > SUMMARY_THRESHOLD => {
-            let numbers: Vec<f64> = a.iter().filter_map(Value::as_f64).collect();
-            let mut s = serde_json::Map::new();
-            s.insert("len".into(), json!(a.len()));
-            let all_numeric = a.iter().all(|x| x.is_number() || x.is_null());
-            if all_numeric && !numbers.is_empty() {
-                let min = numbers.iter().copied().fold(f64::INFINITY, f64::min);
-                let max = numbers.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                s.insert("min".into(), number(min));
-                s.insert("max".into(), number(max));
-            }
-            let first: Vec<Value> = a.into_iter().take(SUMMARY_FIRST).map(summarise).collect();
-            s.insert("first".into(), Value::Array(first));
-            Value::Object(s)
-        }
-        Value::Array(a) => Value::Array(a.into_iter().map(summarise).collect()),
-        Value::Object(o) => Value::Object(o.into_iter().map(|(k, v)| (k, summarise(v))).collect()),
-        other => other,
-    }
-}
-
-/// Integers stay integers in summaries (cell indices read better that way).
-fn number(x: f64) -> Value {
-    if x.fract() == 0.0 && x.abs() < 9.0e15 {
-        json!(x as i64)
-    } else {
-        json!(x)
-    }
 }
 
 /// The readable form of a decoded message: one line of header, then a line per field.
@@ -951,7 +838,9 @@ fn echo(args: &EchoArgs) -> anyhow::Result<i32> {
             never_arrived(&args.bus, &args.topic, timeout);
             break 1;
         }
-        let mut on = |o: Origin<'_>, bytes: &[u8]| match decode_json(bytes, args.full) {
+        let mut on = |o: Origin<'_>, bytes: &[u8]| match cardiotwin_msgs::json::payload_json(
+            bytes, args.full,
+        ) {
             Ok(v) => {
                 printed += 1;
                 let line = if args.json {
@@ -1134,37 +1023,6 @@ fn hz(args: &HzArgs) -> anyhow::Result<i32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn long_arrays_are_summarised_short_ones_kept() {
-        let v = json!({"a": (0..40).collect::<Vec<_>>(), "b": [1.5, 2.5], "c": [{"x": (0..20).map(|i| i as f64 * 0.5).collect::<Vec<_>>()}]});
-        let s = summarise(v);
-        assert_eq!(s["a"]["len"], 40);
-        assert_eq!(s["a"]["min"], 0);
-        assert_eq!(s["a"]["max"], 39);
-        assert_eq!(
-            s["a"]["first"].as_array().map(Vec::len),
-            Some(SUMMARY_FIRST)
-        );
-        assert_eq!(s["b"], json!([1.5, 2.5]));
-        assert_eq!(s["c"][0]["x"]["max"], 9.5);
-    }
-
-    #[test]
-    fn vm_frames_are_decoded_in_place_and_garbage_refused() {
-        let mut f = VmFrame {
-            vm_mv: (0..100).map(|i| i as f32 - 80.0).collect(),
-            ..VmFrame::default()
-        };
-        f.header.schema = VmFrame::schema_id();
-        let v = decode_json(&f.encode(), false).expect("decodes");
-        assert_eq!(v["vm_mv"]["len"], 100);
-        assert_eq!(v["vm_mv"]["min"], -80.0);
-        assert_eq!(v["vm_mv"]["max"], 19.0);
-        let full = decode_json(&f.encode(), true).expect("decodes");
-        assert_eq!(full["vm_mv"].as_array().map(Vec::len), Some(100));
-        assert!(decode_json(b"garbage!", false).is_err());
-    }
 
     #[test]
     fn iceoryx_node_names_split_at_the_longest_session() {

@@ -103,8 +103,8 @@ const WORKER_PATHS: [(&str, &str); 1] = [("solver", "prepace_cache")];
 impl Job {
     /// Checks a job that arrived over the bus as the sweep file's jobs are checked when the
     /// file is read, plus what a file on this machine may do and a stranger may not: its id
-    /// is short and file-name safe, every stage is known and every stage's parameters
-    /// validate, and it names no path on this machine (`solver.prepace_cache`).
+    /// is short and file-name safe, every node kind is known and its parameters validate,
+    /// and it names no path on this machine (`solver.prepace_cache`).
     pub fn check_remote(&self) -> Result<(), JobError> {
         let fail = |message: String| JobError::Failed {
             job: self.id.chars().take(80).collect(),
@@ -117,10 +117,10 @@ impl Job {
                 self.id.chars().take(80).collect::<String>()
             )));
         }
-        for (stage, values) in &self.params {
-            if !JOB_NODES.contains(&stage.as_str()) {
+        for (node, values) in &self.params {
+            if !JOB_NODES.contains(&node.as_str()) {
                 return Err(fail(format!(
-                    "unknown node [{stage}] (expected {})",
+                    "unknown node [{node}] (expected {})",
                     JOB_NODES.join(", ")
                 )));
             }
@@ -128,13 +128,13 @@ impl Job {
                 let named = values
                     .get(name)
                     .is_some_and(|v| v.as_str().is_none_or(|p| !p.is_empty()));
-                if s == stage && named {
+                if s == node && named {
                     return Err(fail(format!(
-                        "[{stage}] {name}: a job from the network may not name a file on the worker"
+                        "[{node}] {name}: a job from the network may not name a file on the worker"
                     )));
                 }
             }
-            self.store(stage)?;
+            self.store(node)?;
         }
         Ok(())
     }
