@@ -231,16 +231,19 @@ struct Heart {
     vm_frames: u64,
 }
 
+/// The set the main ECG plot and the electrode scene show: "baseline", else the first.
+fn baseline_set(m: &ElectrodeSets) -> Option<&crate::ElectrodeSet> {
+    m.sets
+        .iter()
+        .find(|s| s.name == "baseline")
+        .or_else(|| m.sets.first())
+}
+
 impl Heart {
     /// Takes the names of `m`'s sets; `own`: published by the node of this heart's anatomy.
     fn place(&mut self, m: &ElectrodeSets, own: bool) {
         self.set_names = m.sets.iter().map(|s| (s.id, s.name.clone())).collect();
-        self.baseline_id = m
-            .sets
-            .iter()
-            .find(|s| s.name == "baseline")
-            .or_else(|| m.sets.first())
-            .map(|s| s.id);
+        self.baseline_id = baseline_set(m).map(|s| s.id);
         self.own_electrodes = own;
     }
 }
@@ -408,11 +411,7 @@ impl Views {
         } else {
             self.heart_mut(source).place(m, has_heart);
         }
-        let set = m
-            .sets
-            .iter()
-            .find(|s| s.name == "baseline")
-            .or_else(|| m.sets.first())?;
+        let set = baseline_set(m)?;
         let colour = json!({"r": 1.0, "g": 0.75, "b": 0.1, "a": 1.0});
         let white = json!({"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0});
         let mut spheres = Vec::new();

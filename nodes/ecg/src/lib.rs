@@ -7,7 +7,6 @@ use cardiotwin_msgs::params::NodeParams;
 use cardiotwin_msgs::{Anatomy, EcgBlock, ElectrodeSets, VmFrame};
 use cardiotwin_pipeline::EcgParams;
 use cardiotwin_pipeline::ecg::EcgStream;
-use cardiotwin_pipeline::message::mesh_from_anatomy;
 use cardiotwin_runtime::{
     NodeContext, NodeError, NodeProgress, NodeState, ParamSpec, Publisher, StreamWatch,
 };
@@ -31,11 +30,8 @@ fn stream_for_session(
     let Some(sets) = ctx.wait_latched(&mut sets_sub)? else {
         return Ok(None);
     };
-    let mesh = mesh_from_anatomy(&anatomy).map_err(|e| NodeError::Input {
-        what: "anatomy".into(),
-        reason: e.to_string(),
-    })?;
-    let stream = EcgStream::new(&mesh, &sets, &ctx.params.typed()?).map_err(NodeError::library)?;
+    let stream = EcgStream::from_anatomy(&anatomy, &sets, &ctx.params.typed()?)
+        .map_err(NodeError::library)?;
     Ok(Some((stream, ecg_pub)))
 }
 

@@ -5,10 +5,11 @@
 //! sweep worker run the same stream inline, beside the solver.
 
 use cardiotwin_ecg::{EcgScale, EcgSource, ElectrodeSet, LEADS, LeadFieldMatrix, TwelveLead};
-use cardiotwin_msgs::{EcgBlock, ElectrodeSets, Header};
+use cardiotwin_msgs::{Anatomy, EcgBlock, ElectrodeSets, Header};
 use cardiotwin_solver::{Conductivity, VoxelMesh};
 
 use crate::PipelineError;
+use crate::message::mesh_from_anatomy;
 use crate::params::EcgParams;
 
 fn sets_of(msg: &ElectrodeSets) -> Result<Vec<ElectrodeSet>, PipelineError> {
@@ -157,6 +158,15 @@ impl EcgStream {
             t0_ms: 0.0,
             n: 0,
         })
+    }
+
+    /// The stream over a received Anatomy's mesh.
+    pub fn from_anatomy(
+        anatomy: &Anatomy,
+        sets: &ElectrodeSets,
+        params: &EcgParams,
+    ) -> Result<Self, PipelineError> {
+        Self::new(&mesh_from_anatomy(anatomy)?, sets, params)
     }
 
     pub fn sets(&self) -> usize {

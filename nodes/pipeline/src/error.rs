@@ -14,6 +14,16 @@ pub enum PipelineError {
     Param(#[from] ParamError),
 }
 
+/// A received Anatomy that does not make a mesh is bad input, named as the message.
+impl From<crate::message::AnatomyMsgError> for PipelineError {
+    fn from(e: crate::message::AnatomyMsgError) -> Self {
+        Self::Input {
+            what: "anatomy".into(),
+            reason: e.to_string(),
+        }
+    }
+}
+
 impl PipelineError {
     pub(crate) fn compute(e: impl std::fmt::Display) -> Self {
         Self::Compute(e.to_string())

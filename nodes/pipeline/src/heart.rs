@@ -13,6 +13,7 @@ use cardiotwin_msgs::Anatomy;
 use crate::PipelineError;
 use crate::message::anatomy_from_mesh;
 use crate::params::HeartParams;
+use crate::placement::HeartPose;
 
 /// The age given to a heart whose source has none (a DTI004 scan, a surface).
 pub const AGE_WHEN_UNKNOWN_YEARS: f64 = 55.0;
@@ -161,17 +162,9 @@ pub fn anatomy_msg(heart: &Heart) -> Anatomy {
     a.sex = heart.sex.map(|s| s.code().to_string()).unwrap_or_default();
     a.age_years = heart.age_years.unwrap_or(f64::NAN);
     a.myocardial_volume_ml = heart.myocardial_volume_ml;
-    a.centre_mm = heart.centre_mm;
-    a.orientation_deg = [
-        heart.orientation.spin_deg,
-        heart.orientation.verticality_deg,
-        heart.orientation.tilt_deg,
-    ];
-    a.electrodes_mm = heart
-        .electrodes
-        .as_ref()
-        .map(|e| e.positions_mm.iter().flatten().copied().collect())
-        .unwrap_or_default();
+    let pose = HeartPose::of_heart(heart);
+    (a.centre_mm, a.orientation_deg, a.electrodes_mm) =
+        (pose.centre_mm, pose.orientation_deg, pose.electrodes_mm);
     let n = heart.mesh.len();
     a.uvc = (0..n)
         .flat_map(|c| {

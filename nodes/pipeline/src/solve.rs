@@ -410,10 +410,7 @@ impl SolverRun {
 
     /// The run of a received Anatomy: its mesh and its stimulus schedule.
     pub fn from_anatomy(anatomy: &Anatomy, p: &SolverParams) -> Result<Self, PipelineError> {
-        let mesh = mesh_from_anatomy(anatomy).map_err(|e| PipelineError::Input {
-            what: "anatomy".into(),
-            reason: e.to_string(),
-        })?;
+        let mesh = mesh_from_anatomy(anatomy)?;
         Self::new(mesh, &StimulusSchedule::of_anatomy(anatomy), p)
     }
 

@@ -7,7 +7,6 @@ use std::time::{Duration, Instant};
 use cardiotwin_msgs::{ActivationMap, Anatomy, EcgBlock, ElectrodeSets, Header, VmFrame};
 use cardiotwin_pipeline::SolverParams;
 use cardiotwin_pipeline::ecg::EcgStream;
-use cardiotwin_pipeline::message::mesh_from_anatomy;
 use cardiotwin_pipeline::params::node_specs;
 use cardiotwin_pipeline::solve::{CAPTURE_WINDOW_MS, InlineEcg, SolverRun};
 use cardiotwin_runtime::{
@@ -31,11 +30,8 @@ fn inline_stream(
     let Some(sets) = ctx.wait_latched(&mut sets_sub)? else {
         return Ok(None);
     };
-    let mesh = mesh_from_anatomy(anatomy).map_err(|e| NodeError::Input {
-        what: "anatomy".into(),
-        reason: e.to_string(),
-    })?;
-    let stream = EcgStream::new(&mesh, &sets, &ctx.params.typed()?).map_err(NodeError::library)?;
+    let stream = EcgStream::from_anatomy(anatomy, &sets, &ctx.params.typed()?)
+        .map_err(NodeError::library)?;
     Ok(Some((stream, ecg_pub)))
 }
 
