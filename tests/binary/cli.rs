@@ -793,6 +793,72 @@ fn niederer_bench_prints_the_nine_points() {
     );
 }
 
+/// `cardiotwin bench subject`: DTI004 with its own electrodes against its clinical QRS (coarse
+/// and short here: the benchmark's figures are docs/demo.md's), and its bad inputs named.
+#[test]
+fn subject_bench_holds_dti004_to_its_clinical_qrs() {
+    let o = cardiotwin()
+        .current_dir(repo_root())
+        .args([
+            "bench",
+            "subject",
+            "--set",
+            "anatomy.spacing_mm=4",
+            "--set",
+            "solver.duration_ms=200",
+            "--json",
+        ])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(j["subject_id"], "DTI004", "{j}");
+    assert_eq!(j["recorded_qrs_ms"].as_f64(), Some(89.0), "{j}");
+    let leads = j["leads"].as_array().expect("leads");
+    let names: Vec<&str> = leads.iter().filter_map(|l| l["lead"].as_str()).collect();
+    assert_eq!(names, ["I", "II", "V1", "V2", "V3", "V4", "V5", "V6"]);
+    for l in leads {
+        let r = l["correlation"].as_f64().unwrap_or(f64::NAN);
+        assert!((-1.0..=1.0).contains(&r), "{l}");
+        assert_eq!(l["window_samples"].as_u64(), Some(89), "{l}");
+    }
+    // The subject's own V1 is S-dominant and its V6 R-dominant.
+    assert_eq!(leads[2]["recorded_dominant"], "negative");
+    assert_eq!(leads[7]["recorded_dominant"], "positive");
+    let matching = leads
+        .iter()
+        .filter(|l| {
+            l["simulated_dominant"] == l["recorded_dominant"]
+                && l["simulated_net"] == l["recorded_net"]
+        })
+        .count() as u64;
+    assert_eq!(j["leads_matching"].as_u64(), Some(matching), "{j}");
+    assert!(j["cells"].as_u64().unwrap_or(0) > 1000, "{j}");
+
+    let o = cardiotwin()
+        .current_dir(repo_root())
+        .args(["bench", "subject", "--subject", "/nonexistent/dti004"])
+        .output()
+        .expect("runs");
+    assert!(!o.status.success());
+    assert!(
+        stderr_of(&o).contains("/nonexistent/dti004/DTI004_clinical_qrs_ecg.csv"),
+        "{}",
+        stderr_of(&o)
+    );
+    let o = cardiotwin()
+        .current_dir(repo_root())
+        .args(["bench", "subject", "--set", "spacing_mm=4"])
+        .output()
+        .expect("runs");
+    assert!(!o.status.success());
+    assert!(
+        stderr_of(&o).contains("--set \"spacing_mm=4\""),
+        "{}",
+        stderr_of(&o)
+    );
+}
+
 /// `cardiotwin anatomy`: a parametric heart with an anteroseptal zone, exported to VTK.
 #[test]
 fn anatomy_builds_a_heart_with_a_zone_and_exports_vtk() {

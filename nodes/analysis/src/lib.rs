@@ -18,6 +18,7 @@ pub mod paper;
 pub mod report;
 pub mod stats;
 pub mod svg;
+pub mod twin;
 
 use std::path::{Path, PathBuf};
 

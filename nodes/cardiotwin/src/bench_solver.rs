@@ -197,11 +197,7 @@ fn ventricle_stepping(a: &VentricleArgs) -> anyhow::Result<i32> {
     let mut runs: Vec<SteppingRun> = Vec::new();
     for mode in &a.stepping {
         let job = demo_job(a, dx, dt, ms, mode).with_context(|| format!("--stepping {mode}"))?;
-        let bar = indicatif::ProgressBar::new(1000);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{bar:30} {percent}% {elapsed} {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
+        let bar = crate::percent_bar();
         let progress = |f: f64, what: &str| {
             bar.set_position((f * 1000.0) as u64);
             bar.set_message(format!("{mode}: {what}"));

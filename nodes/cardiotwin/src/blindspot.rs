@@ -206,11 +206,7 @@ fn simulate(a: &BlindspotArgs, options: &MapOptions) -> anyhow::Result<Blindspot
         .into_iter()
         .next()
         .context("the sweep makes no job")?;
-    let bar = indicatif::ProgressBar::new(1000);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {percent:>3}% {elapsed} {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = crate::percent_bar();
     let (map, _) = run_blindspot(&job, options, &|f, what| {
         bar.set_position((f * 1000.0) as u64);
         bar.set_message(what.to_string());

@@ -23,6 +23,10 @@ pub enum BenchCommand {
     /// Database's .q1c waves, .atr beats): sensitivity, positive predictivity and the error
     /// of every fiducial.
     Delineation(crate::delineate::DelineationBenchArgs),
+    /// The real subject DTI004 simulated with its own electrodes (the demo's stages by
+    /// default), its QRS held to its clinical ECG: per-lead correlation after aligning onsets,
+    /// and whether each lead's dominant wave and polarity match.
+    Subject(crate::bench_subject::SubjectBenchArgs),
     /// Hidden: the subscriber side of `bench bus`.
     #[command(hide = true)]
     BusPeer(crate::bench_bus::BusPeerArgs),
@@ -90,6 +94,7 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<i32> {
         BenchCommand::Niederer(a) => crate::bench_solver::niederer(&a),
         BenchCommand::Ventricle(a) => crate::bench_solver::ventricle(&a),
         BenchCommand::Delineation(a) => crate::delineate::bench(&a),
+        BenchCommand::Subject(a) => crate::bench_subject::run(&a),
     }
 }
 

@@ -4,6 +4,7 @@
 mod bag;
 mod bench_bus;
 mod bench_solver;
+mod bench_subject;
 mod blindspot;
 mod commands;
 mod delineate;
@@ -18,6 +19,16 @@ mod sweep;
 use clap::{Parser, Subcommand};
 
 pub use launch::{NODE_KINDS, run_node};
+
+/// The bar long work shows on the terminal: a fraction done, elapsed time and what it is at.
+pub(crate) fn percent_bar() -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(1000);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {percent:>3}% {elapsed} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
 
 /// cardiotwin: a cardiac digital twin that shows how a heart's anatomy changes its ECG and
 /// its diagnosis. Nodes (anatomy, electrodes, solver, ecg, diagnosis) run as separate

@@ -28,6 +28,69 @@ pub const FILE_NAMES: [&str; 11] = [
     "DTI004_electrode_xyz.csv",
 ];
 
+/// The subject's clinical ECG, QRS only from its onset (`DTI004_clinical_full_ecg.csv` holds
+/// the whole beat): one row per lead of [`CLINICAL_LEADS`], 1 kHz, in the source's own
+/// amplitude units.
+pub const CLINICAL_QRS_FILE: &str = "DTI004_clinical_qrs_ecg.csv";
+/// The leads of the clinical ECG files, in row order.
+pub const CLINICAL_LEADS: [&str; 8] = ["I", "II", "V1", "V2", "V3", "V4", "V5", "V6"];
+/// Sampling rate of the clinical ECG files.
+pub const CLINICAL_SAMPLE_RATE_HZ: f64 = 1000.0;
+
+/// A recorded ECG of the subject: `(lead, samples)` in [`CLINICAL_LEADS`] order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClinicalEcg {
+    pub leads: Vec<(&'static str, Vec<f64>)>,
+}
+
+impl ClinicalEcg {
+    /// Parses one of the clinical ECG files: eight rows of equally many finite numbers.
+    pub fn parse(file: &str, text: &str) -> Result<Self, ParseError> {
+        let cols = text
+            .lines()
+            .map(str::trim)
+            .find(|l| !l.is_empty())
+            .map_or(0, |l| l.split(',').count());
+        if cols == 0 {
+            return Err(ParseError::new(file, "line 1", "the file is empty"));
+        }
+        let values = parse_table(file, text, cols)?;
+        let rows = values.len() / cols;
+        if rows != CLINICAL_LEADS.len() {
+            return Err(ParseError::new(
+                file,
+                "end of file",
+                format!(
+                    "{rows} rows, expected one per lead {}",
+                    CLINICAL_LEADS.join(", ")
+                ),
+            ));
+        }
+        Ok(Self {
+            leads: CLINICAL_LEADS
+                .iter()
+                .zip(values.chunks_exact(cols))
+                .map(|(&lead, row)| (lead, row.to_vec()))
+                .collect(),
+        })
+    }
+
+    /// Reads the subject's clinical QRS ([`CLINICAL_QRS_FILE`]) from its directory.
+    pub fn read_qrs(dir: &Path) -> Result<Self, AnatomyError> {
+        let p = dir.join(CLINICAL_QRS_FILE);
+        let text = std::fs::read_to_string(&p).map_err(|e| AnatomyError::io(&p, e))?;
+        Self::parse(&p.display().to_string(), &text).map_err(AnatomyError::Parse)
+    }
+
+    /// The samples of one lead.
+    pub fn lead(&self, name: &str) -> Option<&[f64]> {
+        self.leads
+            .iter()
+            .find(|(l, _)| *l == name)
+            .map(|(_, v)| v.as_slice())
+    }
+}
+
 /// The texts of the DTI004 files (for parsing from memory, e.g. in tests or from a bag).
 #[derive(Debug, Clone, Copy)]
 pub struct Dti004Sources<'a> {

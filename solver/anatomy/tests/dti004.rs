@@ -300,3 +300,33 @@ fn point_cloud_inside_test_is_unbiased_on_a_spherical_shell() {
         assert!((v - exact).abs() / exact < 0.02, "{h} mm: {v} vs {exact}");
     }
 }
+
+#[test]
+fn dti004_clinical_qrs_reads_as_eight_leads_and_broken_files_are_named() {
+    use cardiotwin_anatomy::dti::{CLINICAL_LEADS, ClinicalEcg};
+    let ecg = ClinicalEcg::read_qrs(&data_dir()).expect("the shipped clinical QRS parses");
+    let names: Vec<&str> = ecg.leads.iter().map(|(l, _)| *l).collect();
+    assert_eq!(names, CLINICAL_LEADS);
+    assert!(ecg.leads.iter().all(|(_, v)| v.len() == 89));
+    // The subject's R-dominant V6 and S-dominant V1 (its clinical record).
+    let peak = |l: &str| {
+        ecg.lead(l)
+            .expect("the lead is there")
+            .iter()
+            .fold(0.0_f64, |m, &v| if v.abs() > m.abs() { v } else { m })
+    };
+    assert!(peak("V6") > 0.0 && peak("V1") < 0.0);
+
+    let e = ClinicalEcg::parse("q.csv", "1,2,3\n4,5,6\n").expect_err("refused");
+    assert!(e.reason.contains("2 rows"), "{e:?}");
+    let e = ClinicalEcg::parse("q.csv", "1,2,3\n4,x,6\n").expect_err("refused");
+    assert_eq!(
+        (e.file.as_str(), e.location.as_str()),
+        ("q.csv", "line 2, field 2")
+    );
+    let e = ClinicalEcg::parse("q.csv", "1,2,3\n4,5\n").expect_err("refused");
+    assert!(e.reason.contains("truncated"), "{e:?}");
+    assert!(ClinicalEcg::parse("q.csv", "\n\n").is_err());
+    let missing = ClinicalEcg::read_qrs(std::path::Path::new("/nonexistent")).expect_err("refused");
+    assert!(missing.to_string().contains("DTI004_clinical_qrs_ecg.csv"));
+}

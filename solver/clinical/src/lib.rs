@@ -10,6 +10,7 @@ pub mod delineate;
 pub mod diagnosis;
 pub mod error;
 pub mod lead;
+pub mod morphology;
 pub mod record;
 pub mod report;
 pub mod resample;
@@ -30,6 +31,7 @@ pub use crate::diagnosis::{
 };
 pub use crate::error::{ClinicalError, CsvError, WfdbError};
 pub use crate::lead::Lead;
+pub use crate::morphology::{Deflection, MorphologyError, QrsMatch, match_qrs};
 pub use crate::record::{
     Fiducials, LeadBeat, MedianBeat, RecordBeat, RecordConfig, RecordDelineation, RecordedEcg,
     RecordedLead, delineate_record, detect_beats,
