@@ -442,6 +442,83 @@ fn bad_sweep_files_and_folders_are_named() {
     assert!(stderr_of(&o).contains("/nonexistent: not a sweep output folder"));
 }
 
+/// The paper's fast layer leaves much of an acutely ischemic zone unexcited (at 0.5 mm too,
+/// docs/demo.md): by default such a job fails and says how many cells; with `[solver]
+/// zone_block = "report"` it is kept and its result counts them; a bad value is named.
+#[test]
+fn a_blocked_zone_fails_the_job_unless_it_is_reported() {
+    let dir = temp_dir("sweep").join("zone-block");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let run = |mode: &str| {
+        let out = dir.join(format!("out-{mode}"));
+        let file = dir.join(format!("{mode}.toml"));
+        let text = format!(
+            r#"
+[sweep]
+name = "zone-block-{mode}-{pid}"
+output = "{out}"
+subjects = ["male"]
+scenarios = ["ischemia-anteroseptal"]
+
+[anatomy]
+spacing_mm = 4.0
+activation = "fast_layer"
+
+[electrodes]
+grid = "baseline"
+
+[solver]
+model = "torord"
+prepace_beats = 100
+bcl_ms = 1000.0
+duration_ms = 200.0
+dt_ms = 0.02
+conductivity = "paper"
+cv_calibration = "cable"
+threads = 1
+zone_block = "{mode}"
+"#,
+            pid = std::process::id(),
+            out = out.display()
+        );
+        std::fs::write(&file, text).expect("write");
+        let o = cardiotwin().arg("sweep").arg(&file).output().expect("runs");
+        (o, out)
+    };
+    let (o, _) = run("fail");
+    assert!(!o.status.success());
+    let err = format!("{}{}", stdout_of(&o), stderr_of(&o));
+    assert!(
+        err.contains("zone cells never activated in the last beat") && err.contains("zone_block"),
+        "{err}"
+    );
+    let (o, out) = run("report");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    assert!(
+        stdout_of(&o).contains("zone cells never activated"),
+        "{}",
+        stdout_of(&o)
+    );
+    let job: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("jobs/male_ischemia-anteroseptal.json"))
+            .expect("the job's result"),
+    )
+    .expect("JSON");
+    let zone = job["zone_cells"].as_u64();
+    let silent = job["zone_block"]["silent_cells"].as_u64().unwrap_or(0);
+    let cells = job["zone_block"]["zone_cells"].as_u64().unwrap_or(0);
+    assert!(zone.is_none(), "{job}");
+    assert!(silent > 0 && silent < cells, "{job}");
+    let (o, _) = run("ignore");
+    assert!(!o.status.success());
+    let err = format!("{}{}", stdout_of(&o), stderr_of(&o));
+    assert!(
+        err.contains("zone_block: \"ignore\": expected fail or report"),
+        "{err}"
+    );
+}
+
 /// The study's grid as shipped: 40 cohort anatomies x 5 scenarios = 200 simulations, as a
 /// Slurm array (written, not run).
 #[test]

@@ -171,6 +171,7 @@ fn results() -> Vec<JobResult> {
                     sample_rate_hz: 1000.0,
                     leads_mv: trace,
                 }),
+                zone_block: None,
             });
         }
     }

@@ -105,6 +105,7 @@ fn job() -> JobResult {
             sample_rate_hz: 1000.0,
             leads_mv: trace,
         }),
+        zone_block: None,
     }
 }
 

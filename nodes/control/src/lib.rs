@@ -654,8 +654,14 @@ pub fn summary_lines(results: &[JobResult]) -> Vec<String> {
                 .iter()
                 .map(|(k, v)| format!(" {k}={v}"))
                 .collect();
+            let silent = r.zone_block.map_or_else(String::new, |z| {
+                format!(
+                    ", {} of {} zone cells never activated",
+                    z.silent_cells, z.zone_cells
+                )
+            });
             format!(
-                "{} ({}, {:.0} ml, {} cells) {}{varied}: STEMI in {} of {} electrode placements, QRS {} ms",
+                "{} ({}, {:.0} ml, {} cells) {}{varied}: STEMI in {} of {} electrode placements, QRS {} ms{silent}",
                 r.subject_id,
                 r.sex,
                 r.myocardial_volume_ml,

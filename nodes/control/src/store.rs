@@ -313,6 +313,7 @@ mod tests {
             geometry: None,
             baseline_ecg: None,
             excluded_sets: vec![],
+            zone_block: None,
         }
     }
 

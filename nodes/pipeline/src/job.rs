@@ -19,7 +19,7 @@ use crate::params::{
     DiagnosisParams, EcgParams, HeartParams, JOB_NODES, PlacementParams, SolverParams, node_specs,
 };
 use crate::placement::HeartPose;
-use crate::solve::{CAPTURE_WINDOW_MS, InlineEcg, SolverRun, StimulusSchedule};
+use crate::solve::{CAPTURE_WINDOW_MS, InlineEcg, SolverRun, StimulusSchedule, ZoneBlock};
 
 /// Why a job did not finish.
 #[derive(Debug, thiserror::Error)]
@@ -270,6 +270,17 @@ pub struct JobResult {
     /// Electrode sets left out because an electrode lies in or on the tissue.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub excluded_sets: Vec<ExcludedSet>,
+    /// Zone cells that never activated in the last beat, when `[solver] zone_block =
+    /// "report"` kept the job (otherwise such a job fails).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zone_block: Option<ZoneSilence>,
+}
+
+/// How much of a zone never activated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ZoneSilence {
+    pub zone_cells: usize,
+    pub silent_cells: usize,
 }
 
 /// An electrode placement a job could not compute, and why.
@@ -375,8 +386,13 @@ fn failed<E: std::fmt::Display>(job: &Job) -> impl Fn(E) -> JobError + '_ {
 
 /// Fails the job when the heart did not activate as built: a root site that did not capture
 /// (named), or zone cells that never activated (an ischemic zone that blocks shows its injury
-/// current in the wrong place, or not at all).
-fn check_activation(job: &Job, heart: &Heart, run: &mut SolverRun) -> Result<(), JobError> {
+/// current in the wrong place, or not at all) unless the run reports them instead, as it then
+/// returns.
+fn check_activation(
+    job: &Job,
+    heart: &Heart,
+    run: &mut SolverRun,
+) -> Result<Option<ZoneSilence>, JobError> {
     let fail = |message: String| JobError::Failed {
         job: job.id.clone(),
         message,
@@ -408,14 +424,27 @@ fn check_activation(job: &Job, heart: &Heart, run: &mut SolverRun) -> Result<(),
         .iter()
         .filter(|&&c| f64::from(activation[c]).is_nan() || f64::from(activation[c]) < beat_start)
         .count();
-    if silent > 0 {
-        return Err(fail(format!(
-            "{silent} of the {} zone cells never activated in the last beat: the zone blocks at {} mm (cv_calibration = \"cable\" calibrates zone tissue)",
+    if silent == 0 {
+        return Ok(None);
+    }
+    match run.zone_block {
+        ZoneBlock::Report => {
+            tracing::warn!(
+                "job {}: {silent} of the {} zone cells never activated in the last beat (zone_block = \"report\")",
+                job.id,
+                zone.len()
+            );
+            Ok(Some(ZoneSilence {
+                zone_cells: zone.len(),
+                silent_cells: silent,
+            }))
+        }
+        ZoneBlock::Fail => Err(fail(format!(
+            "{silent} of the {} zone cells never activated in the last beat: the zone blocks at {} mm (cv_calibration = \"cable\" calibrates zone tissue; [solver] zone_block = \"report\" keeps such a job)",
             zone.len(),
             spacing_mm
-        )));
+        ))),
     }
-    Ok(())
 }
 
 /// What the time loop of a job produced.
@@ -642,7 +671,7 @@ pub fn run_job(
         progress,
         watch,
     )?;
-    check_activation(job, &heart, &mut run)?;
+    let zone_block = check_activation(job, &heart, &mut run)?;
     let activation = activation_map(job, &mut run)?;
     watch.activation(&activation);
     let max_activation = crate::diagnose::max_activation_ms(&activation);
@@ -698,6 +727,7 @@ pub fn run_job(
                 reason: reason.clone(),
             })
             .collect(),
+        zone_block,
     };
     Ok((result, messages))
 }

@@ -117,6 +117,11 @@ node_params! {
         prepace_cache: String = "", Restart;
         /// publish Vm frames (turn off with ecg = inline to ship only ECGs)
         publish_vm: bool = true, Restart;
+        /// a sweep job whose zone has cells that never activate: fail (every zone cell must
+        /// activate, the default) or report (keep the job and count them in its result: the
+        /// paper's protocol, whose fast layer leaves about half of an acutely ischemic zone
+        /// unexcited at 0.5 mm, and whose ST includes that)
+        zone_block: String = "fail", Restart;
     }
 }
 

@@ -282,6 +282,33 @@ pub struct SolverRun {
     pub base_conductivity: Conductivity,
     /// The stimuli the run was built with (root sites and any endocardial schedule).
     pub stimuli: Vec<Stimulus>,
+    /// What a job does when zone cells never activate.
+    pub zone_block: ZoneBlock,
+}
+
+/// What a sweep job does when cells of its ischemic or infarcted zone never activate
+/// (`[solver] zone_block`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ZoneBlock {
+    /// The job fails, naming how many: a zone that blocks shows its injury current in the
+    /// wrong place, or not at all.
+    Fail,
+    /// The job is kept and its result counts them: the paper's protocol, to reproduce its
+    /// numbers.
+    Report,
+}
+
+impl ZoneBlock {
+    fn parse(s: &str) -> Result<Self, PipelineError> {
+        match s {
+            "fail" => Ok(Self::Fail),
+            "report" => Ok(Self::Report),
+            o => Err(PipelineError::Input {
+                what: "parameter zone_block".into(),
+                reason: format!("{o:?}: expected fail or report"),
+            }),
+        }
+    }
 }
 
 impl SolverRun {
@@ -295,6 +322,7 @@ impl SolverRun {
         let beats = u32::try_from(p.beats).unwrap_or(1);
         let bcl_ms = p.bcl_ms;
         let kind = model(&p.model)?;
+        let zone_block = ZoneBlock::parse(&p.zone_block)?;
         let dt_ms = p.dt_ms;
         let (tissue, reference_dx_mm) = match p.conductivity.as_str() {
             "paper" => (Conductivity::SMITH_2025, Conductivity::SMITH_2025_DX_MM),
@@ -405,6 +433,7 @@ impl SolverRun {
             mesh,
             base_conductivity: base,
             stimuli,
+            zone_block,
         })
     }
 
