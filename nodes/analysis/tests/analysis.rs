@@ -390,3 +390,103 @@ fn bad_inputs_are_named() {
     let err = analyse(&r, &cal, Guideline::PaperSimplified).expect_err("no traces");
     assert!(err.to_string().contains("baseline ECG traces"), "{err}");
 }
+
+/// The twin check (`cardiotwin bench subject`) on a constructed job: a simulated QRS that
+/// starts 12 ms into its trace is aligned with a recorded QRS cut at its onset, and the
+/// inverted lead is the one found.
+mod twin_check {
+    use super::*;
+    use cardiotwin_analysis::twin::check_twin;
+    use cardiotwin_anatomy::dti::{CLINICAL_LEADS, ClinicalEcg};
+
+    const ONSET_MS: usize = 12;
+
+    /// An R then a smaller S, two triangles over 80 samples.
+    fn rs() -> Vec<f64> {
+        (0..80)
+            .map(|i| {
+                let t = f64::from(i);
+                (1.0 - (t - 30.0).abs() / 12.0).max(0.0)
+                    - 0.3 * (1.0 - (t - 55.0).abs() / 10.0).max(0.0)
+            })
+            .collect()
+    }
+
+    /// Every lead R-dominant except V4, which is inverted; lead I's onset is the earliest.
+    fn job() -> JobResult {
+        let mut j = results().swap_remove(0);
+        j.job_id = "twin_healthy".into();
+        j.sets.truncate(1);
+        for (i, l) in j.sets[0].leads.iter_mut().enumerate() {
+            l.qrs_onset_ms = Some((ONSET_MS + i.min(3)) as f64);
+            l.qrs_duration_ms = Some(78.0 + i as f64);
+        }
+        let trace = LEADS
+            .iter()
+            .map(|l| {
+                let sign = if *l == "V4" { -1.0 } else { 1.0 };
+                let mut v = vec![0.0_f32; ONSET_MS];
+                v.extend(rs().iter().map(|x| (sign * 1.7 * x) as f32));
+                v.extend(std::iter::repeat_n(0.0, 200));
+                (l.to_string(), v)
+            })
+            .collect();
+        j.baseline_ecg = Some(EcgTrace {
+            t0_ms: 0.0,
+            sample_rate_hz: 1000.0,
+            leads_mv: trace,
+        });
+        j
+    }
+
+    fn recording() -> ClinicalEcg {
+        let row: Vec<String> = rs().iter().map(|v| format!("{:.6}", 900.0 * v)).collect();
+        let text = format!("{}\n", row.join(",")).repeat(CLINICAL_LEADS.len());
+        ClinicalEcg::parse("recorded.csv", &text).expect("parses")
+    }
+
+    #[test]
+    fn onsets_are_aligned_and_the_inverted_lead_is_the_one_that_fails() {
+        let c = check_twin(&job(), &recording()).expect("the check runs");
+        assert_eq!(c.leads.len(), 8);
+        assert_eq!(c.leads_matching, 7);
+        assert_eq!(c.recorded_qrs_ms, 80.0);
+        // The twelve durations 78..89 ms: the median is the seventh.
+        assert_eq!(c.simulated_qrs_ms, 84.0);
+        for m in &c.leads {
+            let want = if m.lead.to_string() == "V4" {
+                -1.0
+            } else {
+                1.0
+            };
+            assert!((m.correlation - want).abs() < 1e-4, "{m:?}");
+            assert_eq!(m.deflections_match(), want > 0.0, "{m:?}");
+        }
+        assert!((c.mean_correlation - 0.75).abs() < 1e-4);
+    }
+
+    #[test]
+    fn a_job_without_what_the_check_reads_is_refused_by_name() {
+        let refused = |j: &JobResult| {
+            check_twin(j, &recording())
+                .expect_err("refused")
+                .to_string()
+        };
+        let mut j = job();
+        j.baseline_ecg = None;
+        assert!(refused(&j).contains("twin_healthy kept no baseline ECG"));
+        let mut j = job();
+        j.sets[0].set_id = 3;
+        assert!(refused(&j).contains("no baseline placement"));
+        let mut j = job();
+        if let Some(t) = j.baseline_ecg.as_mut() {
+            t.sample_rate_hz = 500.0;
+        }
+        assert!(refused(&j).contains("500 Hz"));
+        let mut j = job();
+        if let Some(t) = j.baseline_ecg.as_mut() {
+            t.leads_mv.remove("V5");
+        }
+        assert!(refused(&j).contains("no lead V5"));
+    }
+}
