@@ -386,8 +386,8 @@ fn failed<E: std::fmt::Display>(job: &Job) -> impl Fn(E) -> JobError + '_ {
 
 /// Fails the job when the heart did not activate as built: a root site that did not capture
 /// (named), or zone cells that never activated (an ischemic zone that blocks shows its injury
-/// current in the wrong place, or not at all) unless the run reports them instead, as it then
-/// returns.
+/// current in the wrong place, or not at all); with `zone_block = "report"` it returns those
+/// instead.
 fn check_activation(
     job: &Job,
     heart: &Heart,
