@@ -7,7 +7,6 @@ use anyhow::Context;
 use cardiotwin_analysis::twin::{TwinCheck, check_twin};
 use cardiotwin_anatomy::dti::ClinicalEcg;
 use cardiotwin_node_control::{Scenario, SweepSpec};
-use serde_json::Value;
 
 #[derive(Debug, clap::Args)]
 pub struct SubjectBenchArgs {
@@ -29,21 +28,6 @@ pub struct SubjectBenchArgs {
     pub json: bool,
 }
 
-/// `NODE.PARAM=VALUE`: a number or boolean when it reads as one, else a string.
-fn parse_set(s: &str) -> anyhow::Result<(String, String, Value)> {
-    let (key, value) = s
-        .split_once('=')
-        .with_context(|| format!("--set {s:?}: expected NODE.PARAM=VALUE"))?;
-    let (node, param) = key.split_once('.').with_context(|| {
-        format!("--set {s:?}: expected NODE.PARAM=VALUE, e.g. anatomy.spacing_mm=1.5")
-    })?;
-    let value = serde_json::from_str::<Value>(value)
-        .ok()
-        .filter(|v| v.is_number() || v.is_boolean())
-        .unwrap_or_else(|| Value::String(value.to_string()));
-    Ok((node.to_string(), param.to_string(), value))
-}
-
 pub fn run(a: &SubjectBenchArgs) -> anyhow::Result<i32> {
     let recorded = ClinicalEcg::read_qrs(&a.subject)
         .with_context(|| format!("--subject {}", a.subject.display()))?;
@@ -56,8 +40,11 @@ pub fn run(a: &SubjectBenchArgs) -> anyhow::Result<i32> {
     diagnosis.insert("sex".into(), "M".into());
     diagnosis.insert("age_years".into(), 60.0.into());
     for s in &a.set {
-        let (node, param, value) = parse_set(s)?;
-        spec.base.entry(node).or_default().insert(param, value);
+        let (node, param, value) = crate::study::override_of(s)?;
+        spec.base
+            .entry(node)
+            .or_default()
+            .insert(param, serde_json::to_value(value)?);
     }
     let job = spec
         .jobs()

@@ -53,7 +53,7 @@ pub struct StudyArgs {
 }
 
 /// Parses `node.param=value` into its path and TOML value (a bare word is a string).
-fn override_of(s: &str) -> anyhow::Result<(String, String, toml::Value)> {
+pub(crate) fn override_of(s: &str) -> anyhow::Result<(String, String, toml::Value)> {
     let (key, value) = s
         .split_once('=')
         .with_context(|| format!("--set {s:?}: expected NODE.PARAM=VALUE"))?;
