@@ -63,19 +63,16 @@ fn vm_frame_json(bytes: &[u8], full: bool) -> Result<Value, String> {
                 max = max.max(x);
             }
         }
-        let first: Vec<f64> = vm
+        let first = vm
             .iter()
             .take(SUMMARY_FIRST)
-            .map(|&x| f64::from(x))
+            .map(|&x| json!(f64::from(x)))
             .collect();
-        let mut s = serde_json::Map::new();
-        s.insert("len".into(), json!(vm.len()));
-        if min.is_finite() {
-            s.insert("min".into(), json!(min));
-            s.insert("max".into(), json!(max));
-        }
-        s.insert("first".into(), json!(first));
-        Value::Object(s)
+        summary(
+            vm.len(),
+            min.is_finite().then(|| (json!(min), json!(max))),
+            first,
+        )
     };
     Ok(json!({
         "header": serde_json::to_value(&view.header).map_err(|e| e.to_string())?,
@@ -91,23 +88,32 @@ pub fn summarise(v: Value) -> Value {
     match v {
         Value::Array(a) if a.len() > SUMMARY_THRESHOLD => {
             let numbers: Vec<f64> = a.iter().filter_map(Value::as_f64).collect();
-            let mut s = serde_json::Map::new();
-            s.insert("len".into(), json!(a.len()));
             let all_numeric = a.iter().all(|x| x.is_number() || x.is_null());
-            if all_numeric && !numbers.is_empty() {
+            let range = (all_numeric && !numbers.is_empty()).then(|| {
                 let min = numbers.iter().copied().fold(f64::INFINITY, f64::min);
                 let max = numbers.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                s.insert("min".into(), number(min));
-                s.insert("max".into(), number(max));
-            }
-            let first: Vec<Value> = a.into_iter().take(SUMMARY_FIRST).map(summarise).collect();
-            s.insert("first".into(), Value::Array(first));
-            Value::Object(s)
+                (number(min), number(max))
+            });
+            let len = a.len();
+            let first = a.into_iter().take(SUMMARY_FIRST).map(summarise).collect();
+            summary(len, range, first)
         }
         Value::Array(a) => Value::Array(a.into_iter().map(summarise).collect()),
         Value::Object(o) => Value::Object(o.into_iter().map(|(k, v)| (k, summarise(v))).collect()),
         other => other,
     }
+}
+
+/// A long array's summary: its length, its range when it has one, its first elements.
+fn summary(len: usize, range: Option<(Value, Value)>, first: Vec<Value>) -> Value {
+    let mut s = serde_json::Map::new();
+    s.insert("len".into(), json!(len));
+    if let Some((min, max)) = range {
+        s.insert("min".into(), min);
+        s.insert("max".into(), max);
+    }
+    s.insert("first".into(), Value::Array(first));
+    Value::Object(s)
 }
 
 /// Integers stay integers in summaries (cell indices read better that way).
