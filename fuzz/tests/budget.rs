@@ -92,6 +92,7 @@ fn message_seeds() -> Vec<Vec<u8>> {
             zone: vec![0, 2],
             stimulus_cells: vec![0],
             stimulus_times_ms: vec![0.0],
+            stimulus_from_schedule: vec![0],
             ..Anatomy::default()
         }),
         stamped(ElectrodeSets {

@@ -18,7 +18,7 @@ cdr_struct! {
 
 message! {
     /// The heart the solver runs on (latched).
-    pub struct Anatomy [topic = "anatomy", version = 1, latched = true, lossless = true, large = true, deps = []] {
+    pub struct Anatomy [topic = "anatomy", version = 2, latched = true, lossless = true, large = true, deps = []] {
         pub header: Header,
         pub subject_id: String,
         /// "F", "M", or "" when unknown.
@@ -46,6 +46,9 @@ message! {
         pub uvc: Vec<f32>,
         pub stimulus_cells: Vec<u32>,
         pub stimulus_times_ms: Vec<f32>,
+        /// One per stimulus cell: 1 where the endocardial schedule stimulates it (at the cell
+        /// model's own pacing amplitude), 0 at a root site (the paper's 120 uA/uF).
+        pub stimulus_from_schedule: Vec<u8>,
     }
 }
 

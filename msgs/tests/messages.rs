@@ -52,6 +52,7 @@ fn samples() -> (
             uvc: vec![],
             stimulus_cells: vec![0],
             stimulus_times_ms: vec![0.0],
+            stimulus_from_schedule: vec![0],
         },
         ElectrodeSets {
             header: header::<ElectrodeSets>(),

@@ -247,7 +247,7 @@ fn check_session(s: &Session, bus: &[&str]) {
         "--json",
     ])));
     let a = topic(&topics, "anatomy");
-    assert_eq!(a["schema"], "cardiotwin_msgs/msg/Anatomy@1", "{topics:#}");
+    assert_eq!(a["schema"], "cardiotwin_msgs/msg/Anatomy@2", "{topics:#}");
     assert_eq!(a["latched"], true, "{topics:#}");
     assert!(
         a["sources"]
@@ -278,7 +278,7 @@ fn check_session(s: &Session, bus: &[&str]) {
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), 1, "one message, one line: {text}");
     let msg: Value = serde_json::from_str(lines[0]).expect("a JSON line");
-    assert_eq!(msg["header"]["schema"], "cardiotwin_msgs/msg/Anatomy@1");
+    assert_eq!(msg["header"]["schema"], "cardiotwin_msgs/msg/Anatomy@2");
     assert_eq!(msg["header"]["session"], s.id.as_str());
     assert_eq!(msg["subject_id"].as_str().map(str::is_empty), Some(false));
     let ijk = &msg["ijk"];

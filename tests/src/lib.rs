@@ -44,6 +44,7 @@ pub fn one_of_each() -> Vec<(&'static str, serde_json::Value, Vec<u8>)> {
             uvc: vec![],
             stimulus_cells: vec![0],
             stimulus_times_ms: vec![0.0],
+            stimulus_from_schedule: vec![0],
         }),
         entry(ElectrodeSets {
             header: h(ElectrodeSets::schema_id()),

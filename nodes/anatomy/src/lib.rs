@@ -67,6 +67,6 @@ impl LenHint for Anatomy {
     /// Bytes of the encoded message, to size the first shared-memory segment.
     fn encode_len_hint(&self) -> usize {
         let n = self.cell_count();
-        1024 + n * (12 + 36 + 2 + 8 + 16) + self.stimulus_cells.len() * 8
+        1024 + n * (12 + 36 + 2 + 8 + 16) + self.stimulus_cells.len() * 9
     }
 }

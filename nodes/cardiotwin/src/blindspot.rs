@@ -40,7 +40,7 @@ pub struct BlindspotArgs {
     pub bag: Option<PathBuf>,
     /// The sweep file whose node parameters (resolution, cell model, beats, ECG scale) the
     /// simulation takes, its subjects and scenarios replaced by these (default
-    /// launch_configs/demo-sweep.toml: ToR-ORd at 2 mm, about a minute).
+    /// launch_configs/demo-sweep.toml: ToR-ORd at 1.5 mm, about a minute).
     #[arg(long)]
     pub sweep: Option<PathBuf>,
     /// Overrides the sweep's `[anatomy] spacing_mm`.

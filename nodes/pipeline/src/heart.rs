@@ -176,7 +176,13 @@ pub fn anatomy_msg(heart: &Heart) -> Anatomy {
             ]
         })
         .collect();
-    (a.stimulus_cells, a.stimulus_times_ms) = heart.stimulus_cells();
+    let stimulated = heart.stimulus_cells();
+    a.stimulus_from_schedule = stimulated
+        .from_schedule
+        .iter()
+        .map(|&s| u8::from(s))
+        .collect();
+    (a.stimulus_cells, a.stimulus_times_ms) = (stimulated.cells, stimulated.times_ms);
     a
 }
 

@@ -63,23 +63,33 @@ fn model(name: &str) -> Result<CellModelKind, PipelineError> {
 }
 
 /// The cells a heart stimulates and when in each beat (its root sites and any endocardial
-/// schedule), ms.
+/// schedule), ms, and which of them the schedule stimulates.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StimulusSchedule {
     pub cells: Vec<u32>,
     pub times_ms: Vec<f32>,
+    pub from_schedule: Vec<bool>,
 }
 
 impl StimulusSchedule {
     pub fn of_heart(heart: &cardiotwin_anatomy::Heart) -> Self {
-        let (cells, times_ms) = heart.stimulus_cells();
-        Self { cells, times_ms }
+        let s = heart.stimulus_cells();
+        Self {
+            cells: s.cells,
+            times_ms: s.times_ms,
+            from_schedule: s.from_schedule,
+        }
     }
 
     pub fn of_anatomy(anatomy: &Anatomy) -> Self {
         Self {
             cells: anatomy.stimulus_cells.clone(),
             times_ms: anatomy.stimulus_times_ms.clone(),
+            from_schedule: anatomy
+                .stimulus_from_schedule
+                .iter()
+                .map(|&s| s != 0)
+                .collect(),
         }
     }
 }
@@ -90,7 +100,7 @@ fn stimuli(
     schedule: &StimulusSchedule,
     bcl_ms: f64,
     beats: u32,
-    amplitude_of: impl Fn(u32) -> f64,
+    amplitude_of: impl Fn(u32, bool) -> f64,
 ) -> Result<Vec<Stimulus>, PipelineError> {
     if schedule.cells.is_empty() || schedule.cells.len() != schedule.times_ms.len() {
         return Err(PipelineError::Input {
@@ -102,11 +112,29 @@ fn stimuli(
             ),
         });
     }
+    if schedule.from_schedule.len() != schedule.cells.len() {
+        return Err(PipelineError::Input {
+            what: "Anatomy.stimulus_from_schedule".into(),
+            reason: format!(
+                "{} flags for {} stimulus cells: need one per cell",
+                schedule.from_schedule.len(),
+                schedule.cells.len()
+            ),
+        });
+    }
     // Keyed by the amplitude's bits: amplitudes are finite, and equal ones share a stimulus.
     let mut groups: std::collections::BTreeMap<(u32, u64), Vec<u32>> = Default::default();
-    for (&c, &t) in schedule.cells.iter().zip(&schedule.times_ms) {
+    for ((&c, &t), &scheduled) in schedule
+        .cells
+        .iter()
+        .zip(&schedule.times_ms)
+        .zip(&schedule.from_schedule)
+    {
         groups
-            .entry(((t.max(0.0) * 1000.0) as u32, amplitude_of(c).to_bits()))
+            .entry((
+                (t.max(0.0) * 1000.0) as u32,
+                amplitude_of(c, scheduled).to_bits(),
+            ))
             .or_default()
             .push(c);
     }
@@ -123,19 +151,27 @@ fn stimuli(
         .collect())
 }
 
-/// The stimulus a scheduled cell gets: the schedule's 120 uA/uF, but a healing infarct's
-/// cells (subendocardial Purkinje fibres survive infarction; the anatomy slows the schedule
-/// through the zone) the amplitude their steady states were paced with, the model authors'
-/// single-cell stimulus (ToR-ORd: 53 uA/uF), for the schedule's 2 ms. At 120 uA/uF, with
-/// their neighbours stimulated at nearly the same time and so no sink, infarct cells (core and
-/// border zone: INa x0.4, IK1 x0.6, Ito off) leave the physiological range (V non-finite about
-/// 33 ms into the beat, fixed step too).
-fn stimulus_amplitude(mesh: &VoxelMesh, stage: TissueStage, kind: CellModelKind, cell: u32) -> f64 {
+/// The stimulus a cell gets, for 2 ms: a root site the paper's 120 uA/uF, since it must drive
+/// the tissue around it; a cell of the endocardial schedule the amplitude its steady state was
+/// paced with, the model authors' single-cell stimulus (ToR-ORd: 53 uA/uF), since its
+/// neighbours are stimulated at nearly the same time and it has almost no sink: at 120 uA/uF
+/// such cells overshoot to about +160 mV, which inflates the QRS, masks part of the injury
+/// current, and at 1 mm with dt 0.02 ms leaves the physiological range (DTI004, 44 ms into
+/// the beat). A healing infarct's cells (core and border zone: INa x0.4, IK1 x0.6, Ito off)
+/// get the single-cell amplitude at a root site too: at 120 uA/uF they go non-finite about
+/// 33 ms into the beat, fixed step too.
+fn stimulus_amplitude(
+    mesh: &VoxelMesh,
+    stage: TissueStage,
+    kind: CellModelKind,
+    cell: u32,
+    from_schedule: bool,
+) -> f64 {
     let in_zone = mesh
         .zone
         .get(cell as usize)
         .is_some_and(|&z| z != cardiotwin_solver::Zone::Healthy);
-    if stage == TissueStage::Infarct && in_zone {
+    if from_schedule || (stage == TissueStage::Infarct && in_zone) {
         cardiotwin_solver::single_cell::pacing_stimulus(kind).0
     } else {
         STIMULUS_UA_PER_UF
@@ -392,8 +428,8 @@ impl SolverRun {
             stepping: stepping(&p.stepping, backend)?,
             ..MonodomainConfig::default()
         };
-        let stimuli = stimuli(schedule, bcl_ms, beats, |c| {
-            stimulus_amplitude(&mesh, stage, kind, c)
+        let stimuli = stimuli(schedule, bcl_ms, beats, |c, scheduled| {
+            stimulus_amplitude(&mesh, stage, kind, c, scheduled)
         })?;
         let mut sim =
             cardiotwin_solver_gpu::tissue_solver(backend, &mesh, kind, config, stimuli.clone())
@@ -502,19 +538,20 @@ mod tests {
     use cardiotwin_solver::Zone;
 
     #[test]
-    fn infarct_cells_on_the_schedule_are_paced_at_the_single_cell_amplitude() {
+    fn root_sites_get_the_papers_stimulus_and_scheduled_or_infarct_cells_their_pacing_one() {
         let mut mesh = VoxelMesh::cuboid(1.0, [4, 1, 1]).expect("mesh");
         mesh.zone[1] = Zone::BorderZone;
         mesh.zone[2] = Zone::InfarctCore;
         let schedule = StimulusSchedule {
             cells: vec![0, 1, 2, 3],
             times_ms: vec![0.0, 0.0, 5.0, 9.0],
+            from_schedule: vec![false, false, false, true],
         };
         let (single_cell, _) =
             cardiotwin_solver::single_cell::pacing_stimulus(CellModelKind::ToRORd);
         let run = |stage| {
-            let stimuli = stimuli(&schedule, 1000.0, 1, |c| {
-                stimulus_amplitude(&mesh, stage, CellModelKind::ToRORd, c)
+            let stimuli = stimuli(&schedule, 1000.0, 1, |c, scheduled| {
+                stimulus_amplitude(&mesh, stage, CellModelKind::ToRORd, c, scheduled)
             })
             .expect("stimuli");
             assert!(stimuli.iter().all(|s| !s.cells.is_empty()));
@@ -532,14 +569,27 @@ mod tests {
                 (0, 0.0, STIMULUS_UA_PER_UF),
                 (1, 0.0, single_cell),
                 (2, 5.0, single_cell),
-                (3, 9.0, STIMULUS_UA_PER_UF),
+                (3, 9.0, single_cell),
             ]
         );
-        // Acute ischemia keeps the schedule's stimulus everywhere.
-        assert!(
-            run(TissueStage::AcuteIschemia)
-                .iter()
-                .all(|&(_, _, a)| a == STIMULUS_UA_PER_UF)
+        // Acute ischemia keeps the root sites' stimulus in the zone.
+        assert_eq!(
+            run(TissueStage::AcuteIschemia),
+            vec![
+                (0, 0.0, STIMULUS_UA_PER_UF),
+                (1, 0.0, STIMULUS_UA_PER_UF),
+                (2, 5.0, STIMULUS_UA_PER_UF),
+                (3, 9.0, single_cell),
+            ]
         );
+        // A schedule flag missing is named, not guessed.
+        let short = StimulusSchedule {
+            from_schedule: vec![false],
+            ..schedule.clone()
+        };
+        let e = stimuli(&short, 1000.0, 1, |_, _| 1.0)
+            .expect_err("flags shorter than cells")
+            .to_string();
+        assert!(e.contains("Anatomy.stimulus_from_schedule"), "{e}");
     }
 }

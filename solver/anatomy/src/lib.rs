@@ -212,6 +212,17 @@ pub struct Heart {
     pub tissue_rules: TissueRules,
 }
 
+/// The cells a heart stimulates, one entry per cell: when in the beat, and whether the
+/// endocardial schedule stimulates it (a Purkinje-like junction, whose neighbours fire with
+/// it) rather than a root site (a volume driving the tissue around it). The solver gives the
+/// two different amplitudes.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StimulatedCells {
+    pub cells: Vec<u32>,
+    pub times_ms: Vec<f32>,
+    pub from_schedule: Vec<bool>,
+}
+
 impl Heart {
     /// Completes a heart from a mesh whose fibres are set and its coordinates (one value per
     /// cell): computes volume and centre, applies the tissue rules (cell type, fast endocardial
@@ -262,20 +273,31 @@ impl Heart {
     }
 
     /// Every stimulated cell once, with its stimulus time (the earliest if two sites share a
-    /// cell), sorted by cell: the `stimulus_cells` / `stimulus_times_ms` of the `Anatomy`
+    /// cell; a root site before the schedule at the same time), sorted by cell: the
+    /// `stimulus_cells` / `stimulus_times_ms` / `stimulus_from_schedule` of the `Anatomy`
     /// message.
-    pub fn stimulus_cells(&self) -> (Vec<u32>, Vec<f32>) {
-        let mut v: Vec<(u32, f32)> = self
+    pub fn stimulus_cells(&self) -> StimulatedCells {
+        let mut v: Vec<(u32, f32, bool)> = self
             .activation_sites
             .iter()
-            .flat_map(|s| s.cells.iter().map(move |&c| (c, s.spec.time_ms as f32)))
+            .flat_map(|s| {
+                s.cells
+                    .iter()
+                    .map(move |&c| (c, s.spec.time_ms as f32, false))
+            })
             .collect();
         if let Some(s) = &self.stimulus_schedule {
-            v.extend(s.cells.iter().copied().zip(s.times_ms.iter().copied()));
+            v.extend(s.cells.iter().zip(&s.times_ms).map(|(&c, &t)| (c, t, true)));
         }
-        v.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        v.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
         v.dedup_by_key(|x| x.0);
-        v.into_iter().unzip()
+        let mut out = StimulatedCells::default();
+        for (c, t, scheduled) in v {
+            out.cells.push(c);
+            out.times_ms.push(t);
+            out.from_schedule.push(scheduled);
+        }
+        out
     }
 
     /// The same heart turned about its centre so that its cardiac axes get the `target`

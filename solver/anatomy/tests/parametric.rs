@@ -551,9 +551,21 @@ fn heart_serialises() {
         close(&back.uvc.tm, &small.uvc.tm) && close(&back.mesh.iks_scale, &small.mesh.iks_scale)
     );
     assert!((back.myocardial_volume_ml - small.myocardial_volume_ml).abs() < 1e-9);
-    let (cells, times) = small.stimulus_cells();
-    assert_eq!(cells.len(), times.len());
+    let stimulated = small.stimulus_cells();
+    let cells = &stimulated.cells;
+    assert_eq!(cells.len(), stimulated.times_ms.len());
+    assert_eq!(cells.len(), stimulated.from_schedule.len());
     assert!(cells.windows(2).all(|w| w[0] < w[1]));
+    // Root-site cells are told from the schedule's (the solver stimulates them differently).
+    let roots: std::collections::BTreeSet<u32> = small
+        .activation_sites
+        .iter()
+        .flat_map(|s| s.cells.iter().copied())
+        .collect();
+    for (c, &scheduled) in cells.iter().zip(&stimulated.from_schedule) {
+        assert_eq!(scheduled, !roots.contains(c), "cell {c}");
+    }
+    assert!(!roots.is_empty() && stimulated.from_schedule.iter().any(|&s| s));
     assert_eq!(
         small.uvc.interleaved_tm_ab_rt_tv().len(),
         4 * small.mesh.len()

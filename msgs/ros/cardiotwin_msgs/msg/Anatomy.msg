@@ -21,3 +21,4 @@ float32[] iks_scale
 float32[] uvc                # 4 per cell (Cobiveco): tm, ab, rt, tv; empty when not computed
 uint32[] stimulus_cells      # early activation sites
 float32[] stimulus_times_ms  # one per stimulus cell, within the beat
+uint8[] stimulus_from_schedule  # one per stimulus cell: 1 stimulated by the endocardial schedule, 0 a root site
