@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::Context;
 use cardiotwin_msgs::params::NodeParams;
 use cardiotwin_pipeline::heart::build_heart;
-use cardiotwin_pipeline::solve::{SolverRun, StimulusSchedule};
+use cardiotwin_pipeline::solve::SolverRun;
 use cardiotwin_pipeline::{HeartParams, SolverParams};
 use cardiotwin_solver::{BackendKind, DiffusionScheme};
 use serde::Serialize;
@@ -366,12 +366,8 @@ fn throughput(a: &VentricleArgs) -> anyhow::Result<i32> {
         p.set(k, &v)
             .with_context(|| format!("solver parameter {k}"))?;
     }
-    let mut run = SolverRun::new(
-        heart.mesh.clone(),
-        &StimulusSchedule::of_heart(&heart),
-        &p.typed()?,
-    )
-    .with_context(|| format!("ventricle on the {} backend", a.backend))?;
+    let mut run = SolverRun::new(heart.mesh.clone(), &heart.stimulus_cells(), &p.typed()?)
+        .with_context(|| format!("ventricle on the {} backend", a.backend))?;
     let setup_s = setup.elapsed().as_secs_f64();
     let cells = run.sim.len();
     let bar = indicatif::ProgressBar::new(ms.ceil() as u64);

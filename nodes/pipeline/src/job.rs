@@ -19,7 +19,7 @@ use crate::params::{
     DiagnosisParams, EcgParams, HeartParams, JOB_NODES, PlacementParams, SolverParams, node_specs,
 };
 use crate::placement::HeartPose;
-use crate::solve::{CAPTURE_WINDOW_MS, InlineEcg, SolverRun, StimulusSchedule, ZoneBlock};
+use crate::solve::{CAPTURE_WINDOW_MS, InlineEcg, SolverRun, ZoneBlock};
 
 /// Why a job did not finish.
 #[derive(Debug, thiserror::Error)]
@@ -646,7 +646,7 @@ pub fn run_job(
     progress(0.0, "pre-pacing the cells");
     let mut run = SolverRun::new(
         heart.mesh.clone(),
-        &StimulusSchedule::of_heart(&heart),
+        &heart.stimulus_cells(),
         &job.params_of::<SolverParams>()?,
     )
     .map_err(failed(job))?;

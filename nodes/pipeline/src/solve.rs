@@ -4,6 +4,7 @@
 
 use std::time::Instant;
 
+use cardiotwin_anatomy::StimulatedCells;
 use cardiotwin_msgs::{Anatomy, EcgBlock};
 use cardiotwin_solver::calibration::calibrate_cv;
 use cardiotwin_solver::conductivity::Conductivity;
@@ -62,42 +63,23 @@ fn model(name: &str) -> Result<CellModelKind, PipelineError> {
     }
 }
 
-/// The cells a heart stimulates and when in each beat (its root sites and any endocardial
-/// schedule), ms, and which of them the schedule stimulates.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct StimulusSchedule {
-    pub cells: Vec<u32>,
-    pub times_ms: Vec<f32>,
-    pub from_schedule: Vec<bool>,
-}
-
-impl StimulusSchedule {
-    pub fn of_heart(heart: &cardiotwin_anatomy::Heart) -> Self {
-        let s = heart.stimulus_cells();
-        Self {
-            cells: s.cells,
-            times_ms: s.times_ms,
-            from_schedule: s.from_schedule,
-        }
-    }
-
-    pub fn of_anatomy(anatomy: &Anatomy) -> Self {
-        Self {
-            cells: anatomy.stimulus_cells.clone(),
-            times_ms: anatomy.stimulus_times_ms.clone(),
-            from_schedule: anatomy
-                .stimulus_from_schedule
-                .iter()
-                .map(|&s| s != 0)
-                .collect(),
-        }
+/// The stimulated cells a received Anatomy carries (the form `Heart::stimulus_cells` gives).
+fn stimulated_cells_of(anatomy: &Anatomy) -> StimulatedCells {
+    StimulatedCells {
+        cells: anatomy.stimulus_cells.clone(),
+        times_ms: anatomy.stimulus_times_ms.clone(),
+        from_schedule: anatomy
+            .stimulus_from_schedule
+            .iter()
+            .map(|&s| s != 0)
+            .collect(),
     }
 }
 
 /// One stimulus per distinct (activation time, amplitude) of the anatomy's early sites and
 /// schedule, every beat; `amplitude_of` gives each cell's (uA/uF, i.e. mV/ms).
 fn stimuli(
-    schedule: &StimulusSchedule,
+    schedule: &StimulatedCells,
     bcl_ms: f64,
     beats: u32,
     amplitude_of: impl Fn(u32, bool) -> f64,
@@ -352,7 +334,7 @@ impl SolverRun {
     /// starts from its pre-paced steady state, taken from (and added to) the on-disk cache.
     pub fn new(
         mut mesh: VoxelMesh,
-        schedule: &StimulusSchedule,
+        schedule: &StimulatedCells,
         p: &SolverParams,
     ) -> Result<Self, PipelineError> {
         let beats = u32::try_from(p.beats).unwrap_or(1);
@@ -476,7 +458,7 @@ impl SolverRun {
     /// The run of a received Anatomy: its mesh and its stimulus schedule.
     pub fn from_anatomy(anatomy: &Anatomy, p: &SolverParams) -> Result<Self, PipelineError> {
         let mesh = mesh_from_anatomy(anatomy)?;
-        Self::new(mesh, &StimulusSchedule::of_anatomy(anatomy), p)
+        Self::new(mesh, &stimulated_cells_of(anatomy), p)
     }
 
     /// Stimulated cells that did not capture in the last beat simulated: not activated within
@@ -542,7 +524,7 @@ mod tests {
         let mut mesh = VoxelMesh::cuboid(1.0, [4, 1, 1]).expect("mesh");
         mesh.zone[1] = Zone::BorderZone;
         mesh.zone[2] = Zone::InfarctCore;
-        let schedule = StimulusSchedule {
+        let schedule = StimulatedCells {
             cells: vec![0, 1, 2, 3],
             times_ms: vec![0.0, 0.0, 5.0, 9.0],
             from_schedule: vec![false, false, false, true],
@@ -583,7 +565,7 @@ mod tests {
             ]
         );
         // A schedule flag missing is named, not guessed.
-        let short = StimulusSchedule {
+        let short = StimulatedCells {
             from_schedule: vec![false],
             ..schedule.clone()
         };
