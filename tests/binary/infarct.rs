@@ -1,6 +1,6 @@
 //! A healing infarct against the paper (docs/science.md 7: infarct QRS in V3 93.8 / 103.2 ms,
 //! female / male, against 71.6 / 79.7 ms healthy over the leads): the demo's two hearts at
-//! 2 mm, ToR-ORd from pre-paced states, healthy and anteroseptal infarct, baseline placement.
+//! 1.5 mm, ToR-ORd from pre-paced states, healthy and anteroseptal infarct, baseline placement.
 
 mod common;
 
@@ -15,10 +15,12 @@ fn v3_qrs_ms(job: &Value) -> f64 {
         .unwrap_or_else(|| panic!("V3 QRS of {}", job["job_id"]))
 }
 
-/// The infarct prolongs the QRS, less in the smaller female heart. Measured at 2 mm (V3,
-/// female / male): healthy 80 / 83 ms; infarct 89 / 100 ms with the Purkinje-like schedule
-/// slowed through the zone, 125 / 136 ms with the zone left out of it (it then fills by slow
-/// conduction from its edges), 79 / 83 ms with the zone at the healthy speed (no prolongation).
+/// The infarct prolongs the QRS, less in the smaller female heart. Measured at 1.5 mm (V3,
+/// female / male, release): healthy 75 / 80 ms, infarct 91 / 101 ms with the Purkinje-like
+/// schedule slowed through the zone. At 2 mm with the schedule stopping at 0.9 of the
+/// apex-base coordinate: healthy 80 / 83 ms, infarct 89 / 100 ms, 125 / 136 ms with the zone
+/// left out of the schedule (it then fills by slow conduction from its edges), 79 / 83 ms with
+/// the zone at the healthy speed (no prolongation).
 #[test]
 fn a_healing_infarct_prolongs_the_qrs_less_in_the_female_heart() {
     let dir = temp_dir("infarct");

@@ -97,13 +97,19 @@ impl EndocardialActivation {
     /// Endocardial conduction speed of the default schedule, m/s: what the paper's fast layer
     /// gives (x4 conductivity, so twice its tissue's 0.52 m/s across the fibres), and, as the
     /// paper tuned its layer, the speed that gives clinical QRS durations. Measured on the
-    /// 2 mm demo hearts (median QRS over the twelve leads, female / male): 2.0 m/s (the top
-    /// of the 1.5-2 m/s that Purkinje-based models use) 50 / 52 ms, 1.4 m/s 62 / 66 ms,
-    /// 1.2 m/s 70 / 73 ms, 1.0 m/s 80 / 84 ms, against the paper's 71.6 / 79.7 ms.
+    /// 2 mm demo hearts (median QRS over the twelve leads, female / male; schedule to 0.9 of
+    /// the apex-base coordinate, every stimulated cell at 120 uA/uF): 2.0 m/s (the top of the
+    /// 1.5-2 m/s that Purkinje-based models use) 50 / 52 ms, 1.4 m/s 62 / 66 ms, 1.2 m/s
+    /// 70 / 73 ms, 1.0 m/s 80 / 84 ms; at 1.5 mm over the whole endocardium, 1.0 m/s gives
+    /// 75 / 80.5 ms, against the paper's 71.6 / 79.7 ms.
     pub const PURKINJE_SPEED_M_PER_S: f64 = 1.0;
-    /// Up to where the schedule reaches: the basal tenth of the ventricles has few Purkinje
-    /// terminals and activates last (Durrer et al. 1970).
-    pub const PURKINJE_MAX_AB: f64 = 0.9;
+    /// Up to where the schedule reaches: the whole endocardium, as the paper's fast layer
+    /// (which has no basal cut). Camps et al. 2024, whose data DTI004 is, stop at 0.9 (the
+    /// basal tenth has few Purkinje terminals, Durrer et al. 1970), but on DTI004 with its own
+    /// electrodes (`cardiotwin bench subject`, 1.5 mm) 0.9 leaves the base to the myocardium,
+    /// whose late superior forces turn I, II and V5 net negative: 4 of 8 leads match the
+    /// clinical ECG (mean r 0.37), against 7 of 8 (mean r 0.43) reaching the base.
+    pub const PURKINJE_MAX_AB: f64 = 1.0;
 
     /// The name results carry.
     pub fn name(&self) -> &'static str {

@@ -313,9 +313,23 @@ fn the_purkinje_schedule_covers_both_endocardia_in_geodesic_order() {
                 "cell {c} at {t} ms, {nearest:.1} mm from the nearest root"
             );
         }
-        // The basal tenth is left to the myocardium.
-        assert!(s.cells.iter().all(|&c| h.uvc.ab[c as usize] <= 0.9));
+        // The schedule reaches the base, as the paper's fast layer does.
+        assert!(s.cells.iter().any(|&c| h.uvc.ab[c as usize] > 0.95));
     }
+}
+
+#[test]
+fn a_purkinje_schedule_stops_at_its_max_ab() {
+    let mut h = female_2mm().clone();
+    let mut rules = h.tissue_rules;
+    rules.activation = EndocardialActivation::Purkinje {
+        speed_m_per_s: EndocardialActivation::PURKINJE_SPEED_M_PER_S,
+        max_ab: 0.8,
+    };
+    h.set_tissue_rules(&rules).expect("rules");
+    let s = h.stimulus_schedule.as_ref().expect("schedule");
+    assert!(!s.cells.is_empty());
+    assert!(s.cells.iter().all(|&c| h.uvc.ab[c as usize] <= 0.8));
 }
 
 #[test]

@@ -110,12 +110,12 @@ impl EcgScale {
 }
 
 /// Fitted on the demo (`launch_configs/demo-sweep.toml`: the parametric female and male at
-/// 1.5 mm, Purkinje activation at 1 m/s with the schedule's cells paced at the cell model's
-/// own amplitude, the paper's conductivities, isotropic 0.154 S/m source): in physical
-/// millivolts (`1/(4 pi 0.2 S/m)` = 0.398) their mean V1-V6 QRS peak to peak was 0.773 and
-/// 1.018 mV, 0.896 mV together, so 0.398 x 1.5 / 0.896 = 0.666. With it they read 1.29 and
-/// 1.71 mV.
-const CLINICAL_FACTOR_FITTED: f64 = 0.666;
+/// 1.5 mm, Purkinje activation at 1 m/s over the whole endocardium with the schedule's cells
+/// paced at the cell model's own amplitude, the paper's conductivities, isotropic 0.154 S/m
+/// source): in physical millivolts (`1/(4 pi 0.2 S/m)` = 0.398) their mean V1-V6 QRS peak to
+/// peak was 0.780 and 1.052 mV, 0.916 mV together, so 0.398 x 1.5 / 0.916 = 0.651. With it
+/// they read 1.28 and 1.72 mV.
+const CLINICAL_FACTOR_FITTED: f64 = 0.651;
 
 impl Default for EcgScale {
     fn default() -> Self {
