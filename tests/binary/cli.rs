@@ -158,6 +158,61 @@ wait_for = "nobody"
     );
 }
 
+/// The streaming solver holds its zone to `zone_block` as a sweep job does: the paper's fast
+/// layer at 4 mm leaves much of an acutely ischemic zone unexcited, and under the default
+/// `zone_block = "fail"` the solver node fails saying how many cells, so the session fails.
+#[test]
+fn streaming_solver_fails_on_a_blocked_zone() {
+    let p = write_temp(
+        "zone-block.toml",
+        r#"[session]
+name = "zoneblock"
+transport = "iceoryx2"
+shutdown_grace_s = 3.0
+timeout_s = 120.0
+
+[[node]]
+name = "anatomy"
+kind = "anatomy"
+[node.params]
+subject = "male"
+spacing_mm = 4.0
+zone = "anteroseptal"
+activation = "fast_layer"
+
+[[node]]
+name = "solver"
+kind = "solver"
+role = "task"
+[node.params]
+model = "torord"
+stage = "ischemia"
+prepace_beats = 100
+bcl_ms = 1000.0
+duration_ms = 200.0
+dt_ms = 0.02
+conductivity = "paper"
+cv_calibration = "cable"
+wait_for = ""
+"#,
+    );
+    let cache = common::temp_dir("zone-block-cache");
+    let o = cardiotwin()
+        .env("CARDIOTWIN_CACHE_DIR", &cache)
+        .args(["launch", p.to_str().expect("path")])
+        .output()
+        .expect("launch runs");
+    let err = stderr_of(&o);
+    assert!(
+        !o.status.success(),
+        "a blocked zone must fail the session: {err}"
+    );
+    assert!(
+        err.contains("zone cells never activated in the last beat") && err.contains("zone_block"),
+        "{err}"
+    );
+}
+
 /// The streaming pipeline: every node a real process over iceoryx2, a parametric heart, 43
 /// electrode sets.
 #[test]

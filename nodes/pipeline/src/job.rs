@@ -19,7 +19,7 @@ use crate::params::{
     DiagnosisParams, EcgParams, HeartParams, JOB_NODES, PlacementParams, SolverParams, node_specs,
 };
 use crate::placement::HeartPose;
-use crate::solve::{CAPTURE_WINDOW_MS, InlineEcg, SolverRun, ZoneBlock};
+use crate::solve::{CAPTURE_WINDOW_MS, InlineEcg, SolverRun, ZoneSilence};
 
 /// Why a job did not finish.
 #[derive(Debug, thiserror::Error)]
@@ -276,13 +276,6 @@ pub struct JobResult {
     pub zone_block: Option<ZoneSilence>,
 }
 
-/// How much of a zone never activated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct ZoneSilence {
-    pub zone_cells: usize,
-    pub silent_cells: usize,
-}
-
 /// An electrode placement a job could not compute, and why.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExcludedSet {
@@ -414,37 +407,16 @@ fn check_activation(
             )));
         }
     }
-    let beat_start = f64::from(run.beat_at(run.total_ms)) * run.bcl_ms;
-    let zone: Vec<usize> = (0..run.mesh.len())
-        .filter(|&c| run.mesh.zone[c] != cardiotwin_solver::Zone::Healthy)
-        .collect();
-    let spacing_mm = run.mesh.spacing_mm;
-    let activation = run.sim.activation_times_ms().map_err(failed(job))?;
-    let silent = zone
-        .iter()
-        .filter(|&&c| f64::from(activation[c]).is_nan() || f64::from(activation[c]) < beat_start)
-        .count();
-    if silent == 0 {
-        return Ok(None);
+    let silence = run.check_zone().map_err(|e| fail(e.to_string()))?;
+    if let Some(z) = silence {
+        tracing::warn!(
+            "job {}: {} of the {} zone cells never activated in the last beat (zone_block = \"report\")",
+            job.id,
+            z.silent_cells,
+            z.zone_cells
+        );
     }
-    match run.zone_block {
-        ZoneBlock::Report => {
-            tracing::warn!(
-                "job {}: {silent} of the {} zone cells never activated in the last beat (zone_block = \"report\")",
-                job.id,
-                zone.len()
-            );
-            Ok(Some(ZoneSilence {
-                zone_cells: zone.len(),
-                silent_cells: silent,
-            }))
-        }
-        ZoneBlock::Fail => Err(fail(format!(
-            "{silent} of the {} zone cells never activated in the last beat: the zone blocks at {} mm (cv_calibration = \"cable\" calibrates zone tissue; [solver] zone_block = \"report\" keeps such a job)",
-            zone.len(),
-            spacing_mm
-        ))),
-    }
+    Ok(silence)
 }
 
 /// What the time loop of a job produced.

@@ -304,7 +304,14 @@ pub struct SolverRun {
     pub zone_block: ZoneBlock,
 }
 
-/// What a sweep job does when cells of its ischemic or infarcted zone never activate
+/// How much of a zone never activated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ZoneSilence {
+    pub zone_cells: usize,
+    pub silent_cells: usize,
+}
+
+/// What a run does when cells of its ischemic or infarcted zone never activate
 /// (`[solver] zone_block`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ZoneBlock {
@@ -459,6 +466,47 @@ impl SolverRun {
     pub fn from_anatomy(anatomy: &Anatomy, p: &SolverParams) -> Result<Self, PipelineError> {
         let mesh = mesh_from_anatomy(anatomy)?;
         Self::new(mesh, &stimulated_cells_of(anatomy), p)
+    }
+
+    /// Ischemic or infarcted cells that never activated in the last beat simulated; `None`
+    /// when every zone cell did, or there is no zone.
+    fn zone_silence(&mut self) -> Result<Option<ZoneSilence>, PipelineError> {
+        let beat_start = f64::from(self.beat_at(self.total_ms)) * self.bcl_ms;
+        let activation = self
+            .sim
+            .activation_times_ms()
+            .map_err(PipelineError::compute)?;
+        let (mut zone_cells, mut silent_cells) = (0, 0);
+        for (c, z) in self.mesh.zone.iter().enumerate() {
+            if *z == cardiotwin_solver::Zone::Healthy {
+                continue;
+            }
+            zone_cells += 1;
+            let a = f64::from(activation.get(c).copied().unwrap_or(f32::NAN));
+            if a.is_nan() || a < beat_start {
+                silent_cells += 1;
+            }
+        }
+        Ok((silent_cells > 0).then_some(ZoneSilence {
+            zone_cells,
+            silent_cells,
+        }))
+    }
+
+    /// [`Self::zone_silence`] under the run's [`ZoneBlock`] rule: `Ok(None)` when the whole
+    /// zone activated, `Ok(Some)` when it did not and the rule keeps the run (`report`), an
+    /// error naming the count and the spacing when the rule is `fail`.
+    pub fn check_zone(&mut self) -> Result<Option<ZoneSilence>, PipelineError> {
+        let Some(silence) = self.zone_silence()? else {
+            return Ok(None);
+        };
+        match self.zone_block {
+            ZoneBlock::Report => Ok(Some(silence)),
+            ZoneBlock::Fail => Err(PipelineError::Compute(format!(
+                "{} of the {} zone cells never activated in the last beat: the zone blocks at {} mm (cv_calibration = \"cable\" calibrates zone tissue; [solver] zone_block = \"report\" keeps such a run)",
+                silence.silent_cells, silence.zone_cells, self.mesh.spacing_mm
+            ))),
+        }
     }
 
     /// Stimulated cells that did not capture in the last beat simulated: not activated within

@@ -164,6 +164,15 @@ pub fn run(ctx: &mut NodeContext) -> Result<(), NodeError> {
             missed[0].1
         );
     }
+    // As a sweep job: a zone that blocks shows its injury current in the wrong place, so
+    // under `zone_block = "fail"` the node fails naming it (its frames are already out).
+    if let Some(z) = run.check_zone().map_err(NodeError::library)? {
+        tracing::warn!(
+            "{} of the {} zone cells never activated in the last beat (zone_block = \"report\")",
+            z.silent_cells,
+            z.zone_cells
+        );
+    }
     let wall = started.elapsed().as_secs_f64();
     let rate = (frames as f64 * steps_per_frame * cells as f64) / wall.max(1e-9);
     tracing::info!(
